@@ -1,0 +1,96 @@
+"""Messages robot and controller exchange each cycle. Frozen; arrays checked and read-only.
+
+Time on the wire is integer nanoseconds. Joints in order A1, A2, E1, A3, A4, A5, A6.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+from protocol.robot import N_JOINTS
+
+MESSAGE_VERSION = 1
+
+
+class SessionState(IntEnum):
+    """Robot-side session state, mirroring FRI 1.x (OFF, MON, CMD)."""
+
+    OFF = 0
+    MON = 1  # monitor: commands are ignored
+    CMD = 2  # commanding
+
+
+class Quality(IntEnum):
+    """Link quality, mirroring FRI 1.x."""
+
+    INVALID = -1
+    UNACCEPTABLE = 0
+    BAD = 1
+    OK = 2
+    PERFECT = 3
+
+
+class CommandMode(IntEnum):
+    """What a TorqueCommand asks of the robot."""
+
+    HOLD = 0  # robot side holds (gravity compensation + damping); tau ignored
+    TORQUE = 1  # apply tau (controller's full torque, gravity included)
+
+
+def joint_vector(name: str, value: object) -> np.ndarray:
+    """A finite (7,) float64 read-only copy of ``value``; ValueError naming ``name`` otherwise."""
+    a = np.array(value, dtype=np.float64)
+    if a.shape != (N_JOINTS,):
+        raise ValueError(f"{name}: shape {a.shape}, expected ({N_JOINTS},)")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name}: non-finite value")
+    a.setflags(write=False)
+    return a
+
+
+_ZERO = np.zeros(N_JOINTS)
+_ZERO.setflags(write=False)
+
+
+@dataclass(frozen=True)
+class JointState:
+    """One measurement. seq: robot's counter; t_ns: robot time [ns]; q [rad]; dq [rad/s];
+    tau_msr: measured joint torque [Nm]; tau_ext: estimated external torque [Nm]."""
+
+    seq: int
+    t_ns: int
+    q: np.ndarray
+    dq: np.ndarray
+    tau_msr: np.ndarray = field(default=_ZERO)
+    tau_ext: np.ndarray = field(default=_ZERO)
+    state: SessionState = SessionState.CMD
+    quality: Quality = Quality.PERFECT
+
+    def __post_init__(self) -> None:
+        for name in ("q", "dq", "tau_msr", "tau_ext"):
+            object.__setattr__(self, name, joint_vector(f"JointState.{name}", getattr(self, name)))
+        object.__setattr__(self, "state", SessionState(self.state))
+        object.__setattr__(self, "quality", Quality(self.quality))
+
+    @property
+    def t(self) -> float:
+        """Robot time [s]."""
+        return self.t_ns * 1e-9
+
+
+@dataclass(frozen=True)
+class TorqueCommand:
+    """One command. seq: controller's counter; state_seq: the JointState.seq it answers;
+    tau: joint torque [Nm] (the full torque, gravity included); mode: CommandMode."""
+
+    seq: int
+    state_seq: int
+    tau: np.ndarray
+    mode: CommandMode = CommandMode.TORQUE
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "tau", joint_vector("TorqueCommand.tau", self.tau))
+        object.__setattr__(self, "mode", CommandMode(self.mode))
