@@ -51,10 +51,6 @@ def joint_vector(name: str, value: object) -> np.ndarray:
     return a
 
 
-_ZERO = np.zeros(N_JOINTS)
-_ZERO.setflags(write=False)
-
-
 @dataclass(frozen=True)
 class JointState:
     """One measurement. seq: robot's counter; t_ns: robot time [ns]; q [rad]; dq [rad/s];
@@ -64,8 +60,8 @@ class JointState:
     t_ns: int
     q: np.ndarray
     dq: np.ndarray
-    tau_msr: np.ndarray = field(default=_ZERO)
-    tau_ext: np.ndarray = field(default=_ZERO)
+    tau_msr: np.ndarray = field(default_factory=lambda: np.zeros(N_JOINTS))
+    tau_ext: np.ndarray = field(default_factory=lambda: np.zeros(N_JOINTS))
     state: SessionState = SessionState.CMD
     quality: Quality = Quality.PERFECT
 
