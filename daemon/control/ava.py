@@ -1,0 +1,130 @@
+"""AVA (eqs. 8-12, 14) and its extension eAVA (eqs. 16-19, 31).
+
+Per joint i, with q_tilde = q - q_d:
+    E_i  = exp(-q~_i^2 / (2 (sb_i^2 + s_i^2)))                       (10)-(11)
+    E*_i = exp(-q~_i^2 / (2 (sb_i^2 + s_i^2 + a_i psi*)))            (16)-(17)
+    d/dt sigma = (K_s^l - E K_s^h) sigma                             (12)  (E, not E*)
+    d/dt psi*  = -(psi* - psi) / T,   psi = y~^T Q y~ / (y^T Q y + y_bar)   (18)-(19)
+    dq_r  = dq_d - E* K q~ + (I - E*) v_g(q~)                       (8) with (16)
+    ddq_r = ddq_d - dE* (K q~ + v_g) - E* K dq~ + (I - E*) dv_g      (14) with E*, dE* from (31)
+AVA is the case a = 0 (E* = E); constant-gain CA is E* = 1.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class GlobalAction:
+    """v_g of eq. 9: linear -K_g q~, or the saturated form of footnote 2,
+    -tau_bar tanh(K_g q~ / tau_bar) - K_g_bar q~ (needs K_g_bar << K_g << K)."""
+
+    K_g: np.ndarray
+    tau_bar: np.ndarray | None = None
+    K_g_bar: np.ndarray | None = None
+
+    def value_and_slope(self, q_tilde: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """v_g(q~) and d v_g / d q~ (elementwise)."""
+        if self.tau_bar is None or self.K_g_bar is None:
+            return -self.K_g * q_tilde, -self.K_g
+        th = np.tanh(self.K_g * q_tilde / self.tau_bar)
+        return -self.tau_bar * th - self.K_g_bar * q_tilde, -self.K_g * (1.0 - th * th) - self.K_g_bar
+
+
+def uncertainty(y_tilde: np.ndarray, y: np.ndarray, Q: np.ndarray, y_bar: float) -> float:  # noqa: N803
+    """psi of eq. 19 with diagonal Q given as its diagonal (7,)."""
+    return float(np.dot(Q * y_tilde, y_tilde) / (np.dot(Q * y, y) + y_bar))
+
+
+class Blending:
+    """The state of AVA/eAVA: sigma (eq. 12) and psi* (eq. 18), and the blended reference.
+
+    sigma_bar, K (local gain), K_sl, K_sh (K_sigma^l, K_sigma^h), a: (7,) arrays; T_psi [s];
+    sigma0 > 0 (sigma = 0 is an equilibrium of eq. 12); sigma_floor >= 0 keeps sigma from decaying
+    below it (0 = eq. 12 as printed; > 0 departs from it so sigma can regrow in finite time);
+    constant: True gives constant-gain CA (E* = 1, sigma frozen).
+    """
+
+    def __init__(
+        self,
+        sigma_bar: np.ndarray,
+        K: np.ndarray,  # noqa: N803
+        K_sl: np.ndarray,  # noqa: N803
+        K_sh: np.ndarray,  # noqa: N803
+        a: np.ndarray,
+        v_g: GlobalAction,
+        T_psi: float,  # noqa: N803
+        dt: float,
+        sigma0: float,
+        sigma_floor: float = 0.0,
+        constant: bool = False,
+    ) -> None:
+        self.sb2 = np.asarray(sigma_bar, dtype=float) ** 2
+        self.K = np.asarray(K, dtype=float)
+        self.K_sl = np.asarray(K_sl, dtype=float)
+        self.K_sh = np.asarray(K_sh, dtype=float)
+        self.a = np.asarray(a, dtype=float)
+        self.v_g = v_g
+        self.T_psi = float(T_psi)
+        self.dt = float(dt)
+        self.beta = math.exp(-dt / T_psi)
+        self.sigma0 = float(sigma0)
+        self.sigma_floor = float(sigma_floor)
+        self.constant = constant
+        n = self.K.shape[0]
+        self.sigma = np.full(n, self.sigma0)
+        self.psi_star = 0.0
+        self.E = np.ones(n)
+        self.E_star = np.ones(n)
+
+    def reset(self) -> None:
+        """Back to sigma(0) = sigma0, psi*(0) = 0."""
+        self.sigma[:] = self.sigma0
+        self.psi_star = 0.0
+        self.E[:] = 1.0
+        self.E_star[:] = 1.0
+
+    def reference(
+        self,
+        q_tilde: np.ndarray,
+        dq_tilde: np.ndarray,
+        dq_d: np.ndarray,
+        ddq_d: np.ndarray,
+        psi: float,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """dq_r (8) and ddq_r (14) at the current sigma, psi*; sets E, E_star. psi: eq. 19 now."""
+        if self.constant:
+            return dq_d - self.K * q_tilde, ddq_d - self.K * dq_tilde
+        s2 = self.sigma * self.sigma
+        q2 = q_tilde * q_tilde
+        den = self.sb2 + s2
+        self.E = np.exp(-0.5 * q2 / den)  # (10)-(11)
+        den_star = den + self.a * self.psi_star
+        e_star = np.exp(-0.5 * q2 / den_star)  # (16)-(17)
+        self.E_star = e_star
+        dsigma = (self.K_sl - self.E * self.K_sh) * self.sigma  # (12)
+        dpsi_star = (psi - self.psi_star) / self.T_psi  # (18)
+        du_star = q_tilde * dq_tilde / den_star - q2 * (
+            2.0 * self.sigma * dsigma + self.a * dpsi_star
+        ) / (2.0 * den_star * den_star)  # (31)
+        de_star = -e_star * du_star
+        vg, dvg_dq = self.v_g.value_and_slope(q_tilde)
+        kq = self.K * q_tilde
+        dq_r = dq_d - e_star * kq + (1.0 - e_star) * vg  # (8)
+        ddq_r = ddq_d - de_star * (kq + vg) - e_star * self.K * dq_tilde + (
+            1.0 - e_star
+        ) * dvg_dq * dq_tilde  # (14)
+        return dq_r, ddq_r
+
+    def advance(self, psi: float) -> None:
+        """Integrate sigma (12) and psi* (18) over one step, exactly for E, psi held constant."""
+        if self.constant:
+            return
+        self.sigma *= np.exp(self.dt * (self.K_sl - self.E * self.K_sh))
+        if self.sigma_floor > 0.0:
+            np.maximum(self.sigma, self.sigma_floor, out=self.sigma)
+        self.psi_star = self.beta * self.psi_star + (1.0 - self.beta) * psi

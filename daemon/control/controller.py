@@ -1,0 +1,139 @@
+"""The control law (eq. 13) and the four controllers of Section IV behind one ``step``.
+
+    tau = Y_r(q, dq, dq_r, ddq_r) pi_hat - H s,   H = K^1/2 M_hat(q) K^1/2  (= K M_hat, K = k I)
+    s = dq - dq_r
+
+- CA: composite adaptive control with constant gains (E* = 1).
+- AVA: blending with E (a = 0) and no adaptation (pi_hat fixed at the initial estimate).
+- CA+AVA: composite adaptation and blending with a = 0.
+- CA+eAVA: composite adaptation and blending with the uncertainty measure (a > 0).
+Adaptation: natural law (eq. 6) driven by l = Y_r^T s + kappa W^T y_tilde (eq. 15).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from daemon.control.ava import Blending, GlobalAction, uncertainty
+from daemon.control.config import ControllerConfig
+from daemon.control.model import N_PARAMS, NominalModel
+from daemon.control.natural import NaturalAdaptation
+from daemon.control.regressors import FilteredRegressor, Regressors
+from daemon.control.trajectory import Trajectory
+from protocol.robot import N_JOINTS
+
+
+class Diagnostics:
+    """What the controller computed at the last tick (arrays are replaced, not mutated, each
+    tick: copy or keep the references). Names follow the trace contract."""
+
+    __slots__ = (
+        "t", "q_d", "dq_d", "s", "tau", "E", "E_star", "sigma", "y_tilde", "y", "psi", "psi_star",
+        "dDM", "pi_hat",
+    )
+
+    def __init__(self) -> None:
+        z = np.zeros(N_JOINTS)
+        self.t = 0.0
+        self.q_d = self.dq_d = self.s = self.tau = self.y_tilde = self.y = z
+        self.E = self.E_star = self.sigma = np.ones(N_JOINTS)
+        self.psi = self.psi_star = self.dDM = 0.0
+        self.pi_hat = np.zeros(N_PARAMS)
+
+
+def initial_estimate(nominal: NominalModel, mass_scale: np.ndarray) -> np.ndarray:
+    """The controller's initial pi_hat: the nominal links, each scaled by its factor (scaling a
+    link's whole parameter vector keeps its COM and stays physically consistent)."""
+    return (nominal.pi_nominal.reshape(N_JOINTS, 10) * mass_scale[:, None]).reshape(-1)
+
+
+class AdaptiveController:
+    """One of CA, AVA, CA+AVA, CA+eAVA (``cfg.kind``) tracking ``trajectory``.
+
+    ``step(t, q, dq, tau_applied)`` -> tau (7,) [Nm]: the full joint torque, gravity included.
+    tau_applied is the torque the robot actually received over the last period (after any
+    clamping); it feeds the prediction error. Defaults to the last returned tau.
+    """
+
+    def __init__(
+        self,
+        cfg: ControllerConfig,
+        trajectory: Trajectory,
+        nominal: NominalModel | None = None,
+        pi0: np.ndarray | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.trajectory = trajectory
+        self.nominal = nominal if nominal is not None else NominalModel()
+        self.regressors = Regressors(self.nominal)
+        self.pi0 = (
+            np.array(pi0, dtype=float)
+            if pi0 is not None
+            else initial_estimate(self.nominal, cfg.initial_mass_scale)
+        )
+        self._k_sqrt = np.sqrt(cfg.K)
+        self.diag = Diagnostics()
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the initial estimate and the initial internal states."""
+        cfg = self.cfg
+        self.adaptation = NaturalAdaptation(
+            self.pi0, cfg.adapt_mask, cfg.gamma if cfg.adapts else 0.0, cfg.dt
+        )
+        self.blending = Blending(
+            sigma_bar=cfg.sigma_bar,
+            K=cfg.K,
+            K_sl=cfg.K_sigma_low,
+            K_sh=cfg.K_sigma_high,
+            a=cfg.a,
+            v_g=GlobalAction(cfg.K_g, cfg.tau_bar, cfg.K_g_bar),
+            T_psi=cfg.T_psi,
+            dt=cfg.dt,
+            sigma0=cfg.sigma0,
+            sigma_floor=cfg.sigma_floor,
+            constant=not cfg.blends,
+        )
+        self.filtered = FilteredRegressor(self.regressors, cfg.T_filter, cfg.dt)
+        self.nominal.set_parameters(self.adaptation.pi_hat)
+        self._tau_prev = np.zeros(N_JOINTS)
+
+    @property
+    def pi_hat(self) -> np.ndarray:
+        """Current parameter estimate (70,) (a view; updated in place)."""
+        return self.adaptation.pi_hat
+
+    def step(
+        self, t: float, q: np.ndarray, dq: np.ndarray, tau_applied: np.ndarray | None = None
+    ) -> np.ndarray:
+        """One control tick at time t [s] with measured q [rad], dq [rad/s]; returns tau [Nm]."""
+        cfg = self.cfg
+        pi_hat = self.adaptation.pi_hat
+        filt = self.filtered
+        filt.update(q, dq, self._tau_prev if tau_applied is None else tau_applied)
+        y_tilde = filt.W @ pi_hat - filt.y  # prediction error
+        psi = uncertainty(y_tilde, filt.y, cfg.Q, cfg.y_bar)  # (19)
+        q_d, dq_d, ddq_d = self.trajectory(t)
+        q_tilde = q - q_d
+        dq_r, ddq_r = self.blending.reference(q_tilde, dq - dq_d, dq_d, ddq_d, psi)
+        s = dq - dq_r
+        y_r = self.regressors.slotine_li(q, dq, dq_r, ddq_r)
+        if self.adaptation.active:
+            self.nominal.set_parameters(pi_hat)
+        m_hat = self.nominal.mass_matrix(q)
+        ks = self._k_sqrt
+        tau = y_r @ pi_hat - ks * (m_hat @ (ks * s))  # (13), H = K^1/2 M_hat K^1/2
+        d = self.diag
+        d.pi_hat = pi_hat.copy()
+        if self.adaptation.active:
+            l = y_r.T @ s + cfg.kappa * (filt.W.T @ y_tilde)  # (15)
+            d.dDM = self.adaptation.step(l)
+        self.blending.advance(psi)
+        d.t = t
+        d.q_d, d.dq_d, d.s, d.tau = q_d, dq_d, s, tau
+        d.E, d.E_star = self.blending.E, self.blending.E_star
+        d.sigma = self.blending.sigma.copy()
+        d.y_tilde, d.y = y_tilde, filt.y.copy()
+        d.psi, d.psi_star = psi, self.blending.psi_star
+        self._tau_prev = tau
+        return tau

@@ -1,0 +1,124 @@
+"""Natural adaptation law (eq. 6) with a discrete step that keeps every Pi_hat_i in S+(4).
+
+Continuous law: d/dt Pi_i = -gamma Pi_i L_i Pi_i. With any factor F_i, F_i F_i^T = Pi_i, the step
+
+    F_i <- F_i exp(X_i),   X_i = -gamma dt / 2 * F_i^T L_i F_i   (symmetric)
+
+gives Pi_i <- F_i exp(2 X_i) F_i^T = Pi^1/2 exp(-gamma dt Pi^1/2 L Pi^1/2) Pi^1/2 (the same matrix
+for every factor). It is first-order exact and positive definite for any step size: F stays
+nonsingular because the exponential of a symmetric matrix is SPD. Typical steps are tiny
+(|X| ~ 1e-5), so exp(X) is a short Taylor series whose order is chosen from |X| for a truncation
+error below 1e-17; a step with |X| > 0.25 takes the exact eigendecomposition path, whose eigenvalues are clipped
+to +-MAX_LOG_STEP so that F stays finite and nonsingular in floating point.
+
+The per-tick update D_M(pi(t_{k-1}), pi(t_k)) of eq. 5 follows from the same step without
+inverses: D_M = tr(2X) + tr(exp(-2X)) - 4 = sum_{j>=2} (-2)^j tr(X^j) / j!.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from daemon.control.pseudo_inertia import l_to_L, parameters, pseudo_inertia
+
+_EPS = 1e-17  # truncation error target of the series
+# Largest |eigenvalue| of X in one step. Pi changes by at most exp(2 * 2) along any direction per
+# tick; only absurd steps (gamma dt |F^T L F| > 4) reach it. It keeps F finite and nonsingular in
+# floating point, so Pi_hat = F F^T stays positive definite for any step size.
+MAX_LOG_STEP = 2.0
+_SERIES_MAX_NORM = 0.25
+_MAX_ORDER = int(next(k for k in range(2, 40) if 0.25 ** (k + 1) / math.factorial(k + 1) < _EPS))
+
+
+def _series_order(norm: float) -> int:
+    """Smallest K >= 2 with norm^(K+1) / (K+1)! < _EPS."""
+    k, term = 2, norm**3 / 6.0
+    while term > _EPS and k < _MAX_ORDER:
+        k += 1
+        term *= norm / (k + 1)
+    return k
+
+
+def exp_step(x: np.ndarray) -> tuple[np.ndarray, float]:
+    """exp(X) for a batch of symmetric X (n, 4, 4), and sum_i D_M of the step Pi -> F e^{2X} F^T.
+
+    Frobenius norm bounds the spectral norm, so the series bound holds per matrix.
+    """
+    norm = math.sqrt(float(np.vdot(x, x)))
+    eye = np.eye(x.shape[-1])
+    if norm > _SERIES_MAX_NORM:  # exact path for large steps
+        w, v = np.linalg.eigh(x)
+        w = np.clip(w, -MAX_LOG_STEP, MAX_LOG_STEP)
+        e = (v * np.exp(w)[..., None, :]) @ np.swapaxes(v, -1, -2)
+        return e, float(np.sum(2.0 * w + np.expm1(-2.0 * w)))
+    order = _series_order(norm)
+    e = eye + x
+    power = x
+    d_m = 0.0
+    fact = 1.0
+    for j in range(2, order + 1):
+        d_m += (-2.0) ** j * float(np.vdot(power, x)) / (fact * j)  # tr(X^j) = <X^(j-1), X>
+        power = power @ x
+        fact *= j
+        e = e + power / fact
+    return e, d_m
+
+
+class NaturalAdaptation:
+    """Natural adaptation of the links selected by ``mask``; the others keep their estimate.
+
+    pi0: initial estimate (70,) [Pinocchio order], physically consistent on adapted links;
+    mask: (7,) bool, which links adapt; gamma: adaptation gain; dt: step [s].
+    ``pi_hat`` (70,) is updated in place by ``step``.
+    """
+
+    def __init__(self, pi0: np.ndarray, mask: np.ndarray, gamma: float, dt: float) -> None:
+        pi0 = np.asarray(pi0, dtype=float).reshape(-1, 10)
+        self.n_links = pi0.shape[0]
+        self.mask = np.asarray(mask, dtype=bool).reshape(self.n_links)
+        self.links = np.flatnonzero(self.mask)
+        # a contiguous run of links is addressed by a slice (cheaper than fancy indexing)
+        contiguous = len(self.links) > 0 and np.all(np.diff(self.links) == 1)
+        self._sel: slice | np.ndarray = (
+            slice(int(self.links[0]), int(self.links[-1]) + 1) if contiguous else self.links
+        )
+        self.gamma = float(gamma)
+        self.dt = float(dt)
+        self.pi_hat = pi0.reshape(-1).copy()
+        self._pi_links = self.pi_hat.reshape(self.n_links, 10)
+        self.F = np.zeros((0, 4, 4))
+        if len(self.links):
+            P0 = pseudo_inertia(pi0[self.links])
+            eig = np.linalg.eigvalsh(P0).min(axis=-1)
+            if eig.min() <= 0.0:
+                bad = int(self.links[np.argmin(eig)]) + 1
+                raise ValueError(
+                    f"initial estimate of link {bad} is not physically consistent "
+                    f"(pseudo-inertia eigenvalue {eig.min():.3g} <= 0)"
+                )
+            self.F = np.linalg.cholesky(P0)
+        self._scale = -0.5 * self.gamma * self.dt
+
+    @property
+    def active(self) -> bool:
+        """Whether anything adapts."""
+        return self.gamma > 0.0 and len(self.links) > 0
+
+    def pseudo_inertias(self) -> np.ndarray:
+        """Current Pi_hat of the adapted links (n_adapted, 4, 4)."""
+        return self.F @ np.swapaxes(self.F, -1, -2)
+
+    def step(self, l: np.ndarray) -> float:
+        """One step of eq. 6 with l (70,) = Y_r^T s + kappa W^T y_tilde (eq. 15); returns the
+        summed pseudo-distance Delta D_M between the estimates before and after the step."""
+        if not self.active:
+            return 0.0
+        L = l_to_L(l.reshape(self.n_links, 10)[self._sel])
+        # X is symmetric up to rounding; Pi = F F^T stays SPD for any nonsingular F regardless
+        x = (self._scale * np.swapaxes(self.F, -1, -2)) @ L @ self.F
+        e, d_m = exp_step(x)
+        self.F = self.F @ e
+        self._pi_links[self._sel] = parameters(self.pseudo_inertias())
+        return d_m

@@ -1,0 +1,90 @@
+"""Regressors of the rigid-body dynamics (eq. 1) in Pinocchio's parameter order.
+
+- ``Y(q, dq, ddq)``: Y pi = M ddq + C(q, dq) dq + g.
+- ``slotine_li(q, dq, dq_r, ddq_r)``: Y_r pi = M ddq_r + C(q, dq) dq_r + g (eq. 13), with the
+  Christoffel-consistent C. Calling Y(q, dq_r, ddq_r) would give C(q, dq_r) dq_r instead and break
+  the passivity argument (eq. 25). C(q, .) . is symmetric bilinear in its two velocity arguments,
+  so with c(v) = C(q, v) v + g = Y(q, v, 0) pi:
+      C(q, dq) dq_r = 1/4 [c(dq + dq_r) - c(dq - dq_r)]   (exact)
+- ``FilteredRegressor``: W and y of the prediction error (Section III-A), first-order low-pass
+  filtered with time constant T, without measured acceleration.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pinocchio as pin
+
+from daemon.control.model import N_PARAMS, NominalModel
+from protocol.robot import N_JOINTS
+
+_ZERO = np.zeros(N_JOINTS)
+
+
+class Regressors:
+    """Regressor evaluations on one Pinocchio model (reuses its data; not thread-safe)."""
+
+    def __init__(self, nominal: NominalModel) -> None:
+        self._model = nominal.model
+        self._data = nominal.data
+
+    def Y(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:  # noqa: N802
+        """Y(q, dq, ddq) (7, 70), a fresh array."""
+        return pin.computeJointTorqueRegressor(self._model, self._data, q, dq, ddq).copy()
+
+    def slotine_li(
+        self, q: np.ndarray, dq: np.ndarray, dq_r: np.ndarray, ddq_r: np.ndarray
+    ) -> np.ndarray:
+        """Y_r (7, 70): Y_r pi = M(q) ddq_r + C(q, dq) dq_r + g(q)."""
+        y = self.Y(q, _ZERO, ddq_r)
+        y += 0.25 * pin.computeJointTorqueRegressor(self._model, self._data, q, dq + dq_r, _ZERO)
+        y -= 0.25 * pin.computeJointTorqueRegressor(self._model, self._data, q, dq - dq_r, _ZERO)
+        return y
+
+
+class FilteredRegressor:
+    """W and y: the dynamics Y pi = tau and the torque, both low-pass filtered (time constant T).
+
+    Discrete form at period dt, filter coefficient alpha = exp(-dt / T) (exact for a
+    piecewise-constant input). Over one period [t_{k-1}, t_k] the torque tau_{k-1} held by the
+    robot satisfies, for the Euler step the plant and the sampling make,
+        M(q_{k-1}) (dq_k - dq_{k-1}) / dt + C(q_{k-1}, dq_{k-1}) dq_{k-1} + g(q_{k-1}) = tau_{k-1},
+    i.e. Y(q_{k-1}, dq_{k-1}, (dq_k - dq_{k-1}) / dt) pi = tau_{k-1}: the momentum balance
+    d/dt(M dq) = tau + C^T dq - g integrated over the period, so no measured acceleration enters
+    (only the velocity increment, which the filter then smooths). Both W and y pass through the
+    same filter, so W pi = y holds at every tick for the true pi, up to the plant's discretization.
+    """
+
+    def __init__(self, regressors: Regressors, T: float, dt: float) -> None:  # noqa: N803
+        if T <= 0 or dt <= 0:
+            raise ValueError("FilteredRegressor: T and dt must be > 0")
+        self._reg = regressors
+        self.dt = float(dt)
+        self.alpha = math.exp(-dt / T)
+        self.W = np.zeros((N_JOINTS, N_PARAMS))
+        self.y = np.zeros(N_JOINTS)
+        self._q_prev: np.ndarray | None = None
+        self._dq_prev = np.zeros(N_JOINTS)
+
+    def reset(self) -> None:
+        """Forget the history (filters back to zero)."""
+        self.W[:] = 0.0
+        self.y[:] = 0.0
+        self._q_prev = None
+
+    def update(self, q: np.ndarray, dq: np.ndarray, tau_prev: np.ndarray) -> None:
+        """Advance to tick k with the state (q_k, dq_k) and the torque tau_{k-1} applied since."""
+        if self._q_prev is not None:
+            b = 1.0 - self.alpha
+            ddq = (dq - self._dq_prev) / self.dt
+            yk = self._reg.Y(self._q_prev, self._dq_prev, ddq)
+            self.W *= self.alpha
+            self.W += b * yk
+            self.y *= self.alpha
+            self.y += b * tau_prev
+            self._q_prev[:] = q
+        else:
+            self._q_prev = np.array(q, dtype=float)
+        self._dq_prev[:] = dq
