@@ -1,0 +1,412 @@
+"""Plant scenarios: payload, non-parametric effects and disturbances, parsed from plain dicts.
+
+The dicts are the ``plant`` section of a JSON experiment config. Every dataclass is frozen and
+validated at construction; ``from_dict`` refuses unknown keys and reports errors by their dotted
+path (``plant.payload.mass: must be > 0, got -1``). Vectors are stored as tuples of floats so the
+configs compare and hash by value.
+
+``build_model`` turns a config into the simulated robot (one MJCF file; the payload is added with
+``MjSpec``), ``true_parameters`` reads the plant's inertial parameters back out of MuJoCo.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import MISSING, asdict, dataclass, field, fields, replace
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from protocol.robot import FLANGE_BODY, JOINT_NAMES, LINK_NAMES, LWR4PLUS_XML, N_JOINTS
+
+PAYLOAD_BODY = "payload"
+PUSH_PROFILES = ("half_sine", "rect")
+N_PARAMS = 10  # inertial parameters per link
+
+
+class ConfigError(ValueError):
+    """A bad config value. ``field``: dotted path of the value; ``reason``: what is wrong."""
+
+    def __init__(self, path: str, reason: str) -> None:
+        super().__init__(f"{path}: {reason}")
+        self.field = path
+        self.reason = reason
+
+
+# --- value checks (each returns the normalized value or raises ConfigError) -----------------
+
+
+def _number(name: str, v: Any) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
+        raise ConfigError(name, f"must be a number, got {v!r}")
+    x = float(v)
+    if not math.isfinite(x):
+        raise ConfigError(name, f"must be finite, got {x}")
+    return x
+
+
+def _positive(name: str, v: Any) -> float:
+    x = _number(name, v)
+    if not x > 0:
+        raise ConfigError(name, f"must be > 0, got {x:g}")
+    return x
+
+
+def _nonneg(name: str, v: Any) -> float:
+    x = _number(name, v)
+    if x < 0:
+        raise ConfigError(name, f"must be >= 0, got {x:g}")
+    return x
+
+
+def _vector(
+    name: str, v: Any, n: int, *, nonneg: bool = False, broadcast: bool = False
+) -> tuple[float, ...]:
+    """A tuple of ``n`` finite floats; a scalar is broadcast when ``broadcast``."""
+    if broadcast and not isinstance(v, list | tuple | np.ndarray):
+        v = [v] * n
+    if not isinstance(v, list | tuple | np.ndarray) or len(v) != n:
+        raise ConfigError(name, f"must be a list of {n} numbers, got {v!r}")
+    check = _nonneg if nonneg else _number
+    return tuple(check(f"{name}[{i}]", x) for i, x in enumerate(v))
+
+
+def _from_dict(cls: type, d: Any, path: str) -> Any:
+    """Build dataclass ``cls`` from mapping ``d``; errors are re-raised under ``path``."""
+    if not isinstance(d, Mapping):
+        raise ConfigError(path, f"must be an object, got {d!r}")
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(d) - known)
+    if unknown:
+        raise ConfigError(path, f"unknown key(s) {unknown}; allowed {sorted(known)}")
+    required = [
+        f.name for f in fields(cls) if f.default is MISSING and f.default_factory is MISSING
+    ]
+    missing = [k for k in required if k not in d]
+    if missing:
+        raise ConfigError(path, f"missing key(s) {missing}")
+    try:
+        return cls(**d)
+    except ConfigError as e:  # field paths start with the class name; swap in the config path
+        raise ConfigError(path + e.field.removeprefix(cls.__name__), e.reason) from None
+
+
+def _checked(obj: Any, **values: Any) -> None:
+    """Set normalized field values on a frozen dataclass (used from __post_init__)."""
+    for k, v in values.items():
+        object.__setattr__(obj, k, v)
+
+
+# --- scenario pieces ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Payload:
+    """Rigid box at the flange. mass [kg]; pos: its centre in the link-7 frame [m]; size: box
+    half-sizes [m]. Defaults: the paper's unknown payload (~1.37 kg a few cm beyond the flange)."""
+
+    mass: float = 1.37
+    pos: tuple[float, ...] = (0.0, 0.0, 0.05)
+    size: tuple[float, ...] = (0.04, 0.04, 0.04)
+
+    def __post_init__(self) -> None:
+        n = "Payload"
+        _checked(
+            self,
+            mass=_positive(f"{n}.mass", self.mass),
+            pos=_vector(f"{n}.pos", self.pos, 3),
+            size=_vector(f"{n}.size", self.size, 3),
+        )
+        for i, s in enumerate(self.size):
+            _positive(f"{n}.size[{i}]", s)
+
+    @property
+    def inertia(self) -> tuple[float, float, float]:
+        """Principal moments of the uniform box about its centre [kg m^2].
+
+        Full side lengths are 2a, 2b, 2c: Ixx = m (4b^2 + 4c^2) / 12 = m (b^2 + c^2) / 3.
+        """
+        a, b, c = self.size
+        k = self.mass / 3.0
+        return (k * (b * b + c * c), k * (a * a + c * c), k * (a * a + b * b))
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], path: str = "plant.payload") -> Payload:
+        return _from_dict(cls, d, path)
+
+
+@dataclass(frozen=True)
+class Friction:
+    """Joint friction. viscous [Nm s/rad] (MuJoCo joint damping, integrated implicitly);
+    coulomb [Nm] (MuJoCo frictionloss, a soft dry-friction constraint). A scalar is broadcast."""
+
+    viscous: tuple[float, ...] = (0.0,) * N_JOINTS
+    coulomb: tuple[float, ...] = (0.0,) * N_JOINTS
+
+    def __post_init__(self) -> None:
+        _checked(
+            self,
+            viscous=_vector(
+                "Friction.viscous", self.viscous, N_JOINTS, nonneg=True, broadcast=True
+            ),
+            coulomb=_vector(
+                "Friction.coulomb", self.coulomb, N_JOINTS, nonneg=True, broadcast=True
+            ),
+        )
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], path: str = "plant.friction") -> Friction:
+        return _from_dict(cls, d, path)
+
+
+@dataclass(frozen=True)
+class Noise:
+    """White Gaussian measurement noise. q_std [rad]; dq_std [rad/s]."""
+
+    q_std: float = 0.0
+    dq_std: float = 0.0
+
+    def __post_init__(self) -> None:
+        _checked(
+            self,
+            q_std=_nonneg("Noise.q_std", self.q_std),
+            dq_std=_nonneg("Noise.dq_std", self.dq_std),
+        )
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], path: str = "plant.noise") -> Noise:
+        return _from_dict(cls, d, path)
+
+
+@dataclass(frozen=True)
+class Impulse:
+    """Rectangular torque pulse added at one joint (the paper's artificial motor-command torques).
+
+    joint: 1-based joint index (1..7); t0: start [s]; duration [s]; torque [Nm] (signed).
+    Active on ticks k with t0 <= k*DT < t0 + duration (see ``Plant``).
+    """
+
+    joint: int
+    t0: float
+    duration: float
+    torque: float
+
+    def __post_init__(self) -> None:
+        j = self.joint
+        if isinstance(j, bool) or not isinstance(j, int | np.integer) or not 1 <= j <= N_JOINTS:
+            raise ConfigError("Impulse.joint", f"must be an integer in 1..{N_JOINTS}, got {j!r}")
+        _checked(
+            self,
+            joint=int(j),
+            t0=_nonneg("Impulse.t0", self.t0),
+            duration=_positive("Impulse.duration", self.duration),
+            torque=_number("Impulse.torque", self.torque),
+        )
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], path: str = "impulse") -> Impulse:
+        return _from_dict(cls, d, path)
+
+
+@dataclass(frozen=True)
+class Push:
+    """Cartesian force on a body at its frame origin (a human push), applied via xfrc_applied.
+
+    body: a link name (``link4`` is the elbow); t0: start [s]; duration [s]; force: peak force in
+    the world frame [N]; profile: ``half_sine`` (F sin(pi (t - t0) / duration), a smooth hand push)
+    or ``rect`` (constant F). ``Plant`` samples the profile at the middle of each 1 ms tick.
+    """
+
+    body: str
+    t0: float
+    duration: float
+    force: tuple[float, ...]
+    profile: str = "half_sine"
+
+    def __post_init__(self) -> None:
+        if self.body not in LINK_NAMES:
+            raise ConfigError("Push.body", f"must be one of {list(LINK_NAMES)}, got {self.body!r}")
+        if self.profile not in PUSH_PROFILES:
+            raise ConfigError(
+                "Push.profile", f"must be one of {list(PUSH_PROFILES)}, got {self.profile!r}"
+            )
+        _checked(
+            self,
+            t0=_nonneg("Push.t0", self.t0),
+            duration=_positive("Push.duration", self.duration),
+            force=_vector("Push.force", self.force, 3),
+        )
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], path: str = "push") -> Push:
+        return _from_dict(cls, d, path)
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """The simulated robot of one experiment.
+
+    payload: None for the bare arm; friction, armature [kg m^2] (rotor inertia per joint, a scalar
+    is broadcast) and noise: the non-parametric effects; impulses, pushes: the disturbances.
+    Defaults: no payload, no friction, no armature, no noise, no disturbances.
+    """
+
+    payload: Payload | None = None
+    friction: Friction = field(default_factory=Friction)
+    armature: tuple[float, ...] = (0.0,) * N_JOINTS
+    noise: Noise = field(default_factory=Noise)
+    impulses: tuple[Impulse, ...] = ()
+    pushes: tuple[Push, ...] = ()
+
+    def __post_init__(self) -> None:
+        n = "PlantConfig"
+        if self.payload is not None and not isinstance(self.payload, Payload):
+            raise ConfigError(f"{n}.payload", f"must be a Payload or None, got {self.payload!r}")
+        for name, kind in (("friction", Friction), ("noise", Noise)):
+            if not isinstance(getattr(self, name), kind):
+                raise ConfigError(f"{n}.{name}", f"must be a {kind.__name__}")
+        for name, item in (("impulses", Impulse), ("pushes", Push)):
+            items = getattr(self, name)
+            if not isinstance(items, list | tuple):
+                raise ConfigError(f"{n}.{name}", f"must be a list, got {items!r}")
+            for i, x in enumerate(items):
+                if not isinstance(x, item):
+                    raise ConfigError(f"{n}.{name}[{i}]", f"must be a {item.__name__}, got {x!r}")
+        _checked(
+            self,
+            armature=_vector(f"{n}.armature", self.armature, N_JOINTS, nonneg=True, broadcast=True),
+            impulses=tuple(self.impulses),
+            pushes=tuple(self.pushes),
+        )
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], path: str = "plant") -> PlantConfig:
+        """Parse the ``plant`` section. Missing keys take the defaults; ``payload: null`` (or
+        absent) is the bare arm, ``payload: {}`` the paper's default payload."""
+        if not isinstance(d, Mapping):
+            raise ConfigError(path, f"must be an object, got {d!r}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ConfigError(path, f"unknown key(s) {unknown}; allowed {sorted(known)}")
+        kw: dict[str, Any] = {}
+        if d.get("payload") is not None:
+            kw["payload"] = Payload.from_dict(d["payload"], f"{path}.payload")
+        if "friction" in d:
+            kw["friction"] = Friction.from_dict(d["friction"], f"{path}.friction")
+        if "noise" in d:
+            kw["noise"] = Noise.from_dict(d["noise"], f"{path}.noise")
+        for name, item in (("impulses", Impulse), ("pushes", Push)):
+            if name in d:
+                items = d[name]
+                if not isinstance(items, list | tuple):
+                    raise ConfigError(f"{path}.{name}", f"must be a list, got {items!r}")
+                kw[name] = tuple(
+                    item.from_dict(x, f"{path}.{name}[{i}]") for i, x in enumerate(items)
+                )
+        try:
+            return cls(armature=d.get("armature", (0.0,) * N_JOINTS), **kw)
+        except ConfigError as e:
+            raise ConfigError(path + e.field.removeprefix(cls.__name__), e.reason) from None
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-dict form (JSON-ready); ``from_dict(to_dict())`` round-trips."""
+        return asdict(self)
+
+    def ideal(self) -> PlantConfig:
+        """This config with friction, armature and noise off; payload and disturbances kept."""
+        return replace(self, friction=Friction(), armature=(0.0,) * N_JOINTS, noise=Noise())
+
+
+# --- model ---------------------------------------------------------------------------------
+
+
+def build_model(cfg: PlantConfig) -> mujoco.MjModel:
+    """Compile the LWR IV+ MJCF with the scenario's payload, armature and joint friction."""
+    spec = mujoco.MjSpec.from_file(str(LWR4PLUS_XML))
+    if cfg.payload is not None:
+        p = cfg.payload
+        body = spec.body(FLANGE_BODY).add_body(
+            name=PAYLOAD_BODY,
+            pos=list(p.pos),
+            mass=p.mass,
+            ipos=[0.0, 0.0, 0.0],  # uniform box: COM at its centre
+            iquat=[1.0, 0.0, 0.0, 0.0],
+            inertia=list(p.inertia),
+            explicitinertial=True,
+        )
+        body.add_geom(
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=list(p.size),
+            contype=0,
+            conaffinity=0,
+            density=0.0,  # the inertial above is the payload's only mass
+            rgba=[0.2, 0.6, 0.9, 1.0],
+        )
+    for i, name in enumerate(JOINT_NAMES):
+        j = spec.joint(name)
+        j.armature = cfg.armature[i]
+        j.damping = [cfg.friction.viscous[i], 0.0, 0.0]  # [linear, polynomial terms] in MuJoCo 4
+        j.frictionloss = cfg.friction.coulomb[i]
+    return spec.compile()
+
+
+def _quat_mat(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit quaternion (w, x, y, z)."""
+    r = np.empty(9)
+    mujoco.mju_quat2Mat(r, np.asarray(q, dtype=float))
+    return r.reshape(3, 3)
+
+
+def _moving_links(model: mujoco.MjModel) -> list[int]:
+    """Body ids of the moving links, base to flange (one 1-dof joint each)."""
+    ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in LINK_NAMES]
+    if min(ids) < 0 or any(model.body_jntnum[b] != 1 for b in ids):
+        raise ValueError(f"model must have bodies {LINK_NAMES} with one joint each")
+    return ids
+
+
+def true_parameters(model: mujoco.MjModel) -> np.ndarray:
+    """The plant's inertial parameters, (70,) = 7 links x [m, m c_x, m c_y, m c_z, Ixx, Ixy, Iyy,
+    Ixz, Iyz, Izz] (Pinocchio's order), first moment and inertia about the link's body-frame
+    origin in the body frame. Jointless descendants (the payload) are merged into their link.
+    """
+    links = _moving_links(model)
+    out = np.zeros((N_JOINTS, N_PARAMS))
+    # Pose of every body in its owning link's frame: (link index, R, p), walking down the tree.
+    owner: dict[int, tuple[int, np.ndarray, np.ndarray]] = {
+        b: (i, np.eye(3), np.zeros(3)) for i, b in enumerate(links)
+    }
+    for b in range(1, model.nbody):  # parents precede children in MuJoCo's body order
+        par = int(model.body_parentid[b])
+        if b in owner or par not in owner:
+            continue
+        if model.body_jntnum[b] != 0:
+            raise ValueError(f"body {b} has joints but is not one of {LINK_NAMES}")
+        i, R_par, p_par = owner[par]
+        owner[b] = (
+            i,
+            R_par @ _quat_mat(model.body_quat[b]),
+            p_par + R_par @ model.body_pos[b],
+        )
+    for b, (i, R_b, p_b) in owner.items():
+        m = float(model.body_mass[b])
+        c = p_b + R_b @ model.body_ipos[b]  # COM in the link frame
+        R = R_b @ _quat_mat(model.body_iquat[b])  # principal axes in the link frame
+        # Steiner: I_origin = R diag(I) R^T + m (|c|^2 1 - c c^T)
+        inertia = R @ np.diag(model.body_inertia[b]) @ R.T + m * (
+            c @ c * np.eye(3) - np.outer(c, c)
+        )
+        out[i] += [
+            m,
+            *(m * c),
+            inertia[0, 0],
+            inertia[0, 1],
+            inertia[1, 1],
+            inertia[0, 2],
+            inertia[1, 2],
+            inertia[2, 2],
+        ]
+    return out.reshape(-1)
