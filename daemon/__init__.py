@@ -1,0 +1,1 @@
+"""The eava daemon: the 1 kHz loop, its safety chain, timing and lifecycle."""

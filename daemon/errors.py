@@ -1,0 +1,68 @@
+"""The daemon's exceptions, one tree.
+
+Per-tick problems are counted and flagged, not raised. Exceptions are for conditions that end the
+loop (``LoopError`` and subclasses, carrying the last (state, command) records as a flight
+record), bad configuration (``ConfigError``) and illegal lifecycle transitions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+FlightRecord = list[tuple[object, object]]
+
+
+class EavaError(Exception):
+    """Base of every exception the daemon raises on purpose."""
+
+
+class ConfigError(EavaError, ValueError):
+    """A configuration value is wrong. field: its name; reason: what is wrong with it."""
+
+    def __init__(self, field: str, reason: str) -> None:
+        super().__init__(f"config field '{field}': {reason}")
+        self.field = field
+        self.reason = reason
+
+    def __reduce__(self) -> tuple[type, tuple[str, str]]:
+        return (type(self), (self.field, self.reason))
+
+
+class LoopError(EavaError):
+    """A condition that ends the control loop. flight_record: the last (state, command) records,
+    oldest first."""
+
+    def __init__(self, message: str, flight_record: Iterable[tuple[object, object]] = ()) -> None:
+        super().__init__(message)
+        self.message = message
+        self.flight_record: FlightRecord = list(flight_record)
+
+    def __reduce__(self) -> tuple[type, tuple[str, FlightRecord]]:
+        return (type(self), (self.message, self.flight_record))
+
+
+class WatchdogTimeout(LoopError):
+    """No state arrived from the robot within the watchdog period."""
+
+
+class EndpointError(LoopError):
+    """The robot endpoint failed (closed, unreachable, protocol error)."""
+
+
+class SafetyViolation(LoopError):
+    """The safety chain cannot produce a command (e.g. the controller torque has a wrong shape)."""
+
+
+class LifecycleError(EavaError):
+    """An illegal lifecycle transition. from_state, to_state: state names; transition: the
+    transition asked for (e.g. 'activate')."""
+
+    def __init__(self, from_state: str, to_state: str, transition: str = "") -> None:
+        what = f" '{transition}'" if transition else ""
+        super().__init__(f"illegal lifecycle transition{what}: {from_state} -> {to_state}")
+        self.from_state = from_state
+        self.to_state = to_state
+        self.transition = transition
+
+    def __reduce__(self) -> tuple[type, tuple[str, str, str]]:
+        return (type(self), (self.from_state, self.to_state, self.transition))

@@ -1,0 +1,329 @@
+"""The safety chain between the controller and the wire.
+
+One pure function per stage, each returning ``(tau_out, count)`` and never mutating its input:
+
+- ``finite_check``: any non-finite element → zero torque for the whole vector;
+- ``envelope_guard``: joint-range and speed envelope (law below);
+- ``rate_limit``: at most ``max_delta`` [Nm] change per tick and joint;
+- ``clamp``: ``|tau| <= tau_max`` elementwise.
+
+``SafetyChain`` runs them in that order (clamp last, so nothing above the torque limit can ever
+leave) with its limits taken from the robot description. Its ``apply`` is a fused loop over the
+7 joints on Python floats: on 7-vectors each numpy call costs about a microsecond, the fused loop
+costs a few for the whole chain. The tests check it against the composition of the stage
+functions.
+
+Envelope law, per joint i (q_min, q_max [rad]; margin [rad]; dq_max [rad/s]; d [Nm s/rad];
+f: speed fraction)::
+
+    near_hi = q >= q_max - margin          # inside (or beyond) the upper margin
+    near_lo = q <= q_min + margin
+    if near_hi and tau > 0: tau = 0        # no torque pushing further toward the limit
+    if near_lo and tau < 0: tau = 0
+    v_hi = 0 if near_hi else  f * dq_max   # speeds above v_hi / below v_lo get damping
+    v_lo = 0 if near_lo else -f * dq_max
+    if dq > v_hi or dq < v_lo: tau -= d * dq
+
+So near a limit, motion toward it is damped (motion away is not), and anywhere in the range a
+speed above ``f * dq_max`` is damped. The steps this law makes at the margin and at the speed
+threshold are smoothed by the rate limiter that follows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntFlag
+from math import isfinite
+
+import numpy as np
+import numpy.typing as npt
+
+from daemon.errors import ConfigError, SafetyViolation
+from protocol.robot import DT, N_JOINTS, RobotLimits
+
+DEFAULT_MARGIN = 0.1  # envelope margin before each joint limit [rad] (about 5.7 deg)
+DEFAULT_SPEED_FRACTION = 0.9  # speed damping starts at this fraction of dq_max [-]
+DEFAULT_DAMPING_FRACTION = 0.5  # default damping d = this * tau_max / dq_max [-]
+DEFAULT_RATE = 1000.0  # torque rate limit [Nm/s] (libfranka's kMaxTorqueRate); 1 Nm/tick at 1 kHz
+
+_SHAPE = (N_JOINTS,)
+_F64 = np.dtype(np.float64)
+
+
+class SafetyFlag(IntFlag):
+    """Bits of ``SafetyChain.last_flags``: which stages changed the last command."""
+
+    NONFINITE = 1  # torque (or state) had a non-finite element; torque zeroed
+    ENVELOPE = 2  # envelope guard acted on at least one joint
+    RATE_LIMITED = 4  # rate limiter acted on at least one joint
+    CLAMPED = 8  # torque clamp acted on at least one joint
+
+
+@dataclass(slots=True)
+class SafetyCounters:
+    """Counts since the last reset. nonfinite: ticks zeroed; the others: joint-ticks acted on."""
+
+    nonfinite: int = 0
+    clamped: int = 0
+    rate_limited: int = 0
+    envelope: int = 0
+
+
+def finite_check(tau: npt.ArrayLike, *also: npt.ArrayLike) -> tuple[np.ndarray, bool]:
+    """Zero torque if any element of ``tau`` (or of the arrays in ``also``, e.g. q and dq) is
+    non-finite. Returns (tau_out [Nm], flag: True if zeroed)."""
+    tau = np.asarray(tau, dtype=np.float64)
+    ok = bool(np.all(np.isfinite(tau))) and all(bool(np.all(np.isfinite(a))) for a in also)
+    if ok:
+        return tau.copy(), False
+    return np.zeros_like(tau), True
+
+
+def clamp(tau: npt.ArrayLike, tau_max: npt.ArrayLike) -> tuple[np.ndarray, int]:
+    """Clamp to ``[-tau_max, tau_max]`` [Nm] elementwise. tau must be finite.
+    Returns (tau_out [Nm], number of elements clamped)."""
+    tau = np.asarray(tau, dtype=np.float64)
+    tau_max = np.asarray(tau_max, dtype=np.float64)
+    out = np.minimum(np.maximum(tau, -tau_max), tau_max)
+    return out, int(np.count_nonzero(np.abs(tau) > tau_max))
+
+
+def rate_limit(
+    tau: npt.ArrayLike, tau_prev: npt.ArrayLike, max_delta: npt.ArrayLike
+) -> tuple[np.ndarray, int]:
+    """Limit the change from ``tau_prev`` to ``max_delta`` [Nm/tick] (>= 0) per joint.
+    Returns (tau_out [Nm], number of elements limited)."""
+    tau = np.asarray(tau, dtype=np.float64)
+    tau_prev = np.asarray(tau_prev, dtype=np.float64)
+    lo = tau_prev - max_delta
+    hi = tau_prev + max_delta
+    out = np.minimum(np.maximum(tau, lo), hi)
+    return out, int(np.count_nonzero((tau > hi) | (tau < lo)))
+
+
+def envelope_guard(
+    tau: npt.ArrayLike,
+    q: npt.ArrayLike,
+    dq: npt.ArrayLike,
+    q_min: npt.ArrayLike,
+    q_max: npt.ArrayLike,
+    dq_max: npt.ArrayLike,
+    margin: npt.ArrayLike = DEFAULT_MARGIN,
+    damping: npt.ArrayLike = 0.0,
+    speed_fraction: float = DEFAULT_SPEED_FRACTION,
+) -> tuple[np.ndarray, int]:
+    """Joint-range and speed envelope (law in the module docstring).
+
+    tau [Nm]; q, q_min, q_max [rad]; dq, dq_max [rad/s]; margin [rad]; damping d [Nm s/rad];
+    speed_fraction [-]. Returns (tau_out [Nm], number of joints the guard acted on).
+    """
+    tau = np.asarray(tau, dtype=np.float64)
+    q = np.asarray(q, dtype=np.float64)
+    dq = np.asarray(dq, dtype=np.float64)
+    near_hi = q >= np.subtract(q_max, margin)
+    near_lo = q <= np.add(q_min, margin)
+    removed = (near_hi & (tau > 0.0)) | (near_lo & (tau < 0.0))
+    out = np.where(removed, 0.0, tau)
+    v = np.multiply(speed_fraction, dq_max)
+    damped = (dq > np.where(near_hi, 0.0, v)) | (dq < np.where(near_lo, 0.0, -v))
+    with np.errstate(over="ignore"):  # d * dq may overflow to inf; clamp bounds it later
+        out = np.where(damped, out - np.multiply(damping, dq), out)
+    return out, int(np.count_nonzero(removed | damped))
+
+
+def _joint_param(field: str, value: npt.ArrayLike, *, positive: bool) -> np.ndarray:
+    """A read-only (7,) float array from a scalar or a (7,) value; ConfigError otherwise."""
+    try:
+        a = np.broadcast_to(np.asarray(value, dtype=np.float64), _SHAPE).copy()
+    except (TypeError, ValueError):
+        raise ConfigError(field, f"expected a number or {_SHAPE} values, got {value!r}") from None
+    if not np.all(np.isfinite(a)):
+        raise ConfigError(field, "non-finite value")
+    if np.any(a <= 0.0 if positive else a < 0.0):
+        raise ConfigError(field, f"must be {'> 0' if positive else '>= 0'}, got {a.tolist()}")
+    a.setflags(write=False)
+    return a
+
+
+class SafetyChain:
+    """finite → envelope → rate → clamp, configured before the loop.
+
+    limits: the robot's limits (``protocol.robot.limits()``); rate: torque rate limit [Nm/s];
+    dt: control period [s]; margin: envelope margin [rad]; damping: envelope damping [Nm s/rad]
+    (default ``DEFAULT_DAMPING_FRACTION * tau_max / dq_max``); speed_fraction: fraction of dq_max
+    above which speed is damped [-]. Scalars apply to every joint; arrays are per joint (7,).
+
+    A non-finite q or dq zeroes the torque too (flag NONFINITE) and skips the envelope stage,
+    which cannot judge such a state. The zero torque then goes through the rate limiter, so after
+    a non-finite tick the output ramps toward zero at ``max_delta`` per tick.
+    """
+
+    def __init__(
+        self,
+        limits: RobotLimits,
+        *,
+        rate: npt.ArrayLike = DEFAULT_RATE,
+        dt: float = DT,
+        margin: npt.ArrayLike = DEFAULT_MARGIN,
+        damping: npt.ArrayLike | None = None,
+        speed_fraction: float = DEFAULT_SPEED_FRACTION,
+    ) -> None:
+        if not (isfinite(dt) and dt > 0.0):
+            raise ConfigError("dt", f"must be a finite period > 0 [s], got {dt!r}")
+        if not (isfinite(speed_fraction) and 0.0 < speed_fraction <= 1.0):
+            raise ConfigError("speed_fraction", f"must be in (0, 1], got {speed_fraction!r}")
+        self.tau_max = limits.tau_max
+        self.q_min = limits.q_min
+        self.q_max = limits.q_max
+        self.dq_max = limits.dq_max
+        self.max_delta = _joint_param("rate", np.multiply(rate, dt), positive=True)  # [Nm/tick]
+        self.margin = _joint_param("margin", margin, positive=False)
+        too_wide = 2.0 * self.margin >= self.q_max - self.q_min
+        if np.any(too_wide):
+            joints = np.flatnonzero(too_wide).tolist()
+            raise ConfigError("margin", f"leaves no free range on joints {joints}")
+        if damping is None:
+            damping = DEFAULT_DAMPING_FRACTION * self.tau_max / self.dq_max
+        self.damping = _joint_param("damping", damping, positive=False)
+        self.speed_fraction = float(speed_fraction)
+
+        q_hi = self.q_max - self.margin
+        q_lo = self.q_min + self.margin
+        v = self.speed_fraction * self.dq_max
+        self._params = tuple(
+            zip(
+                q_hi.tolist(),
+                q_lo.tolist(),
+                v.tolist(),
+                (-v).tolist(),
+                self.damping.tolist(),
+                self.max_delta.tolist(),
+                self.tau_max.tolist(),
+                (-self.tau_max).tolist(),
+                strict=True,
+            )
+        )
+        # Where a non-finite state is replaced: mid-range, at rest (the envelope does nothing).
+        self._q_rest = (0.5 * (self.q_min + self.q_max)).tolist()
+        self._dq_rest = [0.0] * N_JOINTS
+        self._prev = [0.0] * N_JOINTS
+        self._out = np.zeros(N_JOINTS)
+        self._view = self._out.view()
+        self._view.flags.writeable = False
+        self.counters = SafetyCounters()
+        self.last_flags = 0
+
+    @property
+    def tau_prev(self) -> np.ndarray:
+        """The last command [Nm] (the rate limiter's reference), a copy."""
+        return np.array(self._prev)
+
+    def reset(self, tau_prev: npt.ArrayLike | None = None) -> None:
+        """Set the rate limiter's reference to ``tau_prev`` [Nm] (default zeros); clear the
+        counters and flags."""
+        if tau_prev is None:
+            prev = np.zeros(N_JOINTS)
+        else:
+            prev = np.asarray(tau_prev, dtype=np.float64)
+            if prev.shape != _SHAPE or not np.all(np.isfinite(prev)):
+                raise ConfigError("tau_prev", f"expected finite {_SHAPE} values, got {prev!r}")
+            over = np.abs(prev) > self.tau_max
+            if np.any(over):
+                joints = np.flatnonzero(over).tolist()
+                raise ConfigError("tau_prev", f"exceeds tau_max on joints {joints}")
+        self._prev = prev.tolist()
+        self._out[:] = self._prev
+        c = self.counters  # in place: holders of a reference see the reset
+        c.nonfinite = c.clamped = c.rate_limited = c.envelope = 0
+        self.last_flags = 0
+
+    def apply(self, tau: npt.ArrayLike, q: npt.ArrayLike, dq: npt.ArrayLike) -> np.ndarray:
+        """The safe command [Nm] for the controller's ``tau`` [Nm] at state q [rad], dq [rad/s].
+
+        Returns a read-only (7,) array owned by the chain, valid until the next call (copy it to
+        keep it; ``TorqueCommand`` does). Raises SafetyViolation on a wrongly shaped input.
+        """
+        # Fast path for float64 (7,) arrays; anything else goes through _as_list.
+        if type(tau) is np.ndarray and tau.dtype is _F64 and tau.shape == _SHAPE:
+            t = tau.tolist()
+        else:
+            t = _as_list("tau", tau)
+        if type(q) is np.ndarray and q.dtype is _F64 and q.shape == _SHAPE:
+            ql = q.tolist()
+        else:
+            ql = _as_list("q", q)
+        if type(dq) is np.ndarray and dq.dtype is _F64 and dq.shape == _SHAPE:
+            dql = dq.tolist()
+        else:
+            dql = _as_list("dq", dq)
+        flags = 0
+        # A finite sum means every element is finite; a non-finite one may be overflow.
+        if not (isfinite(sum(t)) and isfinite(sum(ql)) and isfinite(sum(dql))):
+            state_ok = all(map(isfinite, ql)) and all(map(isfinite, dql))
+            if not (state_ok and all(map(isfinite, t))):
+                t = [0.0] * N_JOINTS
+                flags = SafetyFlag.NONFINITE.value
+                self.counters.nonfinite += 1
+                if not state_ok:
+                    ql = self._q_rest
+                    dql = self._dq_rest
+        out: list[float] = []
+        n_env = n_rate = n_clamp = 0
+        # strict=False: all sequences have N_JOINTS elements (checked above and in __init__).
+        for x, qi, vi, p, (q_hi, q_lo, v_hi, v_lo, d, m, c_hi, c_lo) in zip(
+            t, ql, dql, self._prev, self._params, strict=False
+        ):
+            acted = False  # envelope
+            if qi >= q_hi:
+                v_hi = 0.0
+                if x > 0.0:
+                    x = 0.0
+                    acted = True
+            if qi <= q_lo:
+                v_lo = 0.0
+                if x < 0.0:
+                    x = 0.0
+                    acted = True
+            if vi > v_hi or vi < v_lo:
+                x -= d * vi
+                acted = True
+            if acted:
+                n_env += 1
+            if x > p + m:  # rate
+                x = p + m
+                n_rate += 1
+            elif x < p - m:
+                x = p - m
+                n_rate += 1
+            if x > c_hi:  # clamp
+                x = c_hi
+                n_clamp += 1
+            elif x < c_lo:
+                x = c_lo
+                n_clamp += 1
+            out.append(x)
+        self._prev = out
+        self._out[:] = out
+        if n_env:
+            flags |= SafetyFlag.ENVELOPE.value
+            self.counters.envelope += n_env
+        if n_rate:
+            flags |= SafetyFlag.RATE_LIMITED.value
+            self.counters.rate_limited += n_rate
+        if n_clamp:
+            flags |= SafetyFlag.CLAMPED.value
+            self.counters.clamped += n_clamp
+        self.last_flags = flags
+        return self._view
+
+
+def _as_list(name: str, x: npt.ArrayLike) -> list[float]:
+    """The 7 elements of ``x`` as Python floats; SafetyViolation on a wrong shape."""
+    if type(x) is not np.ndarray or x.dtype is not _F64:
+        try:
+            x = np.asarray(x, dtype=np.float64)
+        except (TypeError, ValueError) as e:
+            raise SafetyViolation(f"{name}: not a float vector ({e})") from None
+    if x.shape != _SHAPE:
+        raise SafetyViolation(f"{name}: shape {x.shape}, expected {_SHAPE}")
+    return x.tolist()
