@@ -1,0 +1,125 @@
+"""The ``eava`` console script: one entry point, one subcommand per job.
+
+Subcommands import their modules lazily so that ``eava tune`` does not load MuJoCo or Zenoh.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from daemon.control.config import CONTROLLERS
+
+
+def _run_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("experiment", metavar="EXP", help="exp1, exp2a, exp2b, exp3, or a config path")
+    p.add_argument("--controller", required=True, choices=CONTROLLERS)
+    p.add_argument("--a", type=float, default=None, help="eAVA weight a_i (overrides eq. 21)")
+    p.add_argument("--ideal", action="store_true", help="no friction, rotor inertia or noise")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="seconds [s]")
+    p.add_argument("--seed", type=int, default=0, metavar="N")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="output directory (default runs/EXP-CONTROLLER)")
+
+
+def _run(args: argparse.Namespace) -> int:
+    from experiments.config import load
+    from experiments.runner import run_experiment
+
+    exp = load(args.experiment)
+    out = args.out or Path("runs") / f"{exp.name}-{args.controller}"
+    r = run_experiment(exp, args.controller, a=args.a, ideal=args.ideal, duration=args.duration,
+                       seed=args.seed, out=out, progress=True)
+    m = r.metrics
+    if sys.stdout.isatty():
+        print(f"{exp.name} {args.controller}: final |q~| {m['final_q_err']:.4f} rad, "
+              f"max |tau| {m['max_tau_norm']:.1f} Nm, mass error {m['mass_err_initial']:.3f} -> "
+              f"{m['mass_err_final']:.3f} kg, stopped={m['stopped']}  ({r.wall_s:.1f} s wall)")
+        print(f"wrote {out}/trace.npz and {out}/metrics.json")
+    return 0
+
+
+def _tune_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--nu", type=float, required=True, help="K_sigma^l / K_sigma^h in (0, 1)")
+    p.add_argument("--q-check", type=float, required=True, help="threshold |q~| [rad]")
+    p.add_argument("--nu-star", type=float, required=True, help="retained weight, in [nu, 1)")
+    p.add_argument("--psi-bar-sqrt", type=float, required=True, help="sqrt of psi_bar*")
+    p.add_argument("--k-sigma-low", type=float, default=None, help="K_sigma^l [1/s]")
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+
+def _tune(args: argparse.Namespace) -> int:
+    from daemon.control.tuning import tune
+
+    t = tune(args.nu, args.q_check, args.nu_star, args.psi_bar_sqrt**2, args.k_sigma_low)
+    if args.json:
+        print(json.dumps({"sigma_bar": t.sigma_bar, "k_sigma_high": t.k_sigma_high, "a": t.a}))
+    else:
+        print(f"sigma_bar   = {t.sigma_bar:.6g} rad")
+        if t.k_sigma_high is not None:
+            print(f"K_sigma^h   = {t.k_sigma_high:.6g} 1/s")
+        print(f"a           = {t.a:.6g} rad^2")
+    return 0
+
+
+def _module(name: str) -> tuple[Callable[[argparse.ArgumentParser], None],
+                                Callable[[argparse.Namespace], int]]:
+    """(add_arguments, main) of a subcommand module, imported only when that command runs."""
+
+    def add(p: argparse.ArgumentParser) -> None:
+        importlib.import_module(name).add_arguments(p)
+
+    def main(args: argparse.Namespace) -> int:
+        return int(importlib.import_module(name).main(args) or 0)
+
+    return add, main
+
+
+COMMANDS: dict[str, tuple[str, tuple[Callable, Callable] | None]] = {
+    "run": ("run an experiment headless and write trace.npz and metrics.json", (_run_args, _run)),
+    "tune": ("eAVA tuning (eqs. 20-21): sigma_bar, K_sigma^h, a", (_tune_args, _tune)),
+    "report": ("figures and a metrics table from run directories", None),
+}
+MODULES = {"report": "dashboards.report"}
+
+
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="eava", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    wanted = None
+    if argv:
+        wanted = next((a for a in argv if not a.startswith("-")), None)
+    for name, (help_text, fns) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if fns is None:
+            fns = _module(MODULES[name])
+            if wanted == name:  # import the module's arguments only when it runs
+                fns[0](p)
+        else:
+            fns[0](p)
+        p.set_defaults(_main=fns[1])
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv)
+    args = parser.parse_args(argv)
+    from daemon.errors import ConfigError
+
+    try:
+        return int(args._main(args) or 0)
+    except ConfigError as e:
+        print(f"eava {args.command}: {e}", file=sys.stderr)
+        return 2
+    except ValueError as e:
+        print(f"eava {args.command}: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,136 @@
+"""Experiment files: name, duration, task (q0, initial error, trajectory), controller, plant.
+
+``load(name_or_path)`` accepts a built-in name (exp1, exp2a, exp2b, exp3) or a path to a JSON file.
+Every section is validated at load time; a bad value raises ``ConfigError`` naming the field.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from daemon.control.config import ControllerConfig
+from daemon.control.trajectory import Trajectory
+from daemon.errors import ConfigError
+from protocol.robot import N_JOINTS, limits
+from sim_server.scenarios import ConfigError as PlantConfigError
+from sim_server.scenarios import PlantConfig
+
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+BUILTIN = tuple(sorted(p.stem for p in CONFIG_DIR.glob("*.json")))
+_TOP = {"name", "description", "duration_s", "task", "controller", "plant"}
+
+
+def _joint_list(d: dict[str, Any], key: str, prefix: str) -> np.ndarray:
+    raw = d.get(key)
+    try:
+        a = np.asarray(raw, dtype=float)
+    except (TypeError, ValueError):
+        a = np.zeros(0)
+    if a.shape != (N_JOINTS,) or not np.all(np.isfinite(a)):
+        raise ConfigError(f"{prefix}.{key}", f"expected {N_JOINTS} finite numbers, got {raw!r}")
+    return a
+
+
+@dataclass(frozen=True)
+class Task:
+    """q0: desired pose at t = 0 [rad]; initial_error: q(0) - q_d(0) [rad]; trajectory: q_d(t)."""
+
+    q0: np.ndarray
+    initial_error: np.ndarray
+    trajectory: Trajectory
+
+    @staticmethod
+    def from_dict(d: Any, prefix: str = "task") -> Task:
+        if not isinstance(d, dict):
+            raise ConfigError(prefix, "expected a mapping")
+        unknown = sorted(set(d) - {"q0", "initial_error", "trajectory"})
+        if unknown:
+            raise ConfigError(f"{prefix}.{unknown[0]}", "unknown key")
+        q0 = _joint_list(d, "q0", prefix)
+        lim = limits()
+        if np.any(q0 <= lim.q_min) or np.any(q0 >= lim.q_max):
+            raise ConfigError(f"{prefix}.q0", "outside the joint range")
+        err = _joint_list(d, "initial_error", prefix) if "initial_error" in d else np.zeros(N_JOINTS)
+        tr = d.get("trajectory", {"type": "regulation"})
+        if not isinstance(tr, dict):
+            raise ConfigError(f"{prefix}.trajectory", "expected a mapping")
+        kind = tr.get("type")
+        if kind == "regulation":
+            traj = Trajectory.regulation(q0)
+        elif kind == "cosine":
+            omega = tr.get("omega")
+            if isinstance(omega, bool) or not isinstance(omega, int | float) or omega <= 0:
+                raise ConfigError(f"{prefix}.trajectory.omega", f"must be > 0, got {omega!r}")
+            traj = Trajectory(q0, _joint_list(tr, "q_dev", f"{prefix}.trajectory"), float(omega))
+        else:
+            raise ConfigError(
+                f"{prefix}.trajectory.type", f"must be 'regulation' or 'cosine', got {kind!r}"
+            )
+        return Task(q0=q0, initial_error=err, trajectory=traj)
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """A validated experiment file."""
+
+    name: str
+    description: str
+    duration_s: float
+    task: Task
+    controller: dict[str, Any]
+    plant: PlantConfig
+    source: Path | None = None
+
+    def controller_config(self, kind: str, a: float | None = None) -> ControllerConfig:
+        """The controller section validated for ``kind`` (a: override of the tuned a_i)."""
+        return ControllerConfig.from_dict(self.controller, kind, a_override=a)
+
+    @staticmethod
+    def from_dict(d: Any, source: Path | None = None) -> Experiment:
+        if not isinstance(d, dict):
+            raise ConfigError("<root>", "expected a JSON object")
+        unknown = sorted(set(d) - _TOP)
+        if unknown:
+            raise ConfigError(unknown[0], f"unknown key (known: {sorted(_TOP)})")
+        name = d.get("name")
+        if not isinstance(name, str) or not name:
+            raise ConfigError("name", "must be a non-empty string")
+        dur = d.get("duration_s")
+        if isinstance(dur, bool) or not isinstance(dur, int | float) or not dur > 0:
+            raise ConfigError("duration_s", f"must be a number > 0, got {dur!r}")
+        try:
+            plant = PlantConfig.from_dict(d.get("plant", {}))
+        except PlantConfigError as e:
+            raise ConfigError(getattr(e, "field", "plant"), getattr(e, "reason", str(e))) from e
+        ctrl = d.get("controller", {})
+        ControllerConfig.from_dict(ctrl, "ca-eava")  # validate now, at load time
+        return Experiment(
+            name=name,
+            description=str(d.get("description", "")),
+            duration_s=float(dur),
+            task=Task.from_dict(d.get("task")),
+            controller=dict(ctrl),
+            plant=plant,
+            source=source,
+        )
+
+
+def load(name_or_path: str | Path) -> Experiment:
+    """A built-in experiment by name, or a JSON file by path."""
+    p = Path(name_or_path)
+    if not p.suffix and str(name_or_path) in BUILTIN:
+        p = CONFIG_DIR / f"{name_or_path}.json"
+    if not p.is_file():
+        raise ConfigError(
+            "experiment", f"{name_or_path!r} is neither a built-in ({', '.join(BUILTIN)}) nor a file"
+        )
+    try:
+        d = json.loads(p.read_text())
+    except json.JSONDecodeError as e:
+        raise ConfigError("experiment", f"{p}: not valid JSON ({e})") from e
+    return Experiment.from_dict(d, source=p)
