@@ -75,6 +75,15 @@ class Blending:
         self.sigma0 = float(sigma0)
         self.sigma_floor = float(sigma_floor)
         self.constant = constant
+        # Python-float copies for the per-joint loop in reference()
+        self._sb2 = self.sb2.tolist()
+        self._k = self.K.tolist()
+        self._ksl = self.K_sl.tolist()
+        self._ksh = self.K_sh.tolist()
+        self._a = self.a.tolist()
+        self._kg = np.broadcast_to(v_g.K_g, self.K.shape).tolist()
+        self._tau_bar = None if v_g.tau_bar is None else v_g.tau_bar.tolist()
+        self._kgb = None if v_g.K_g_bar is None else v_g.K_g_bar.tolist()
         n = self.K.shape[0]
         self.sigma = np.full(n, self.sigma0)
         self.psi_star = 0.0
@@ -96,29 +105,48 @@ class Blending:
         ddq_d: np.ndarray,
         psi: float,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """dq_r (8) and ddq_r (14) at the current sigma, psi*; sets E, E_star. psi: eq. 19 now."""
+        """dq_r (8) and ddq_r (14) at the current sigma, psi*; sets E, E_star. psi: eq. 19 now.
+
+        Per joint on Python floats: for 7-vectors one loop is several times cheaper than the
+        ~40 numpy calls the vectorized form needs (tests check it against the closed forms).
+        """
         if self.constant:
             return dq_d - self.K * q_tilde, ddq_d - self.K * dq_tilde
-        s2 = self.sigma * self.sigma
-        q2 = q_tilde * q_tilde
-        den = self.sb2 + s2
-        self.E = np.exp(-0.5 * q2 / den)  # (10)-(11)
-        den_star = den + self.a * self.psi_star
-        e_star = np.exp(-0.5 * q2 / den_star)  # (16)-(17)
-        self.E_star = e_star
-        dsigma = (self.K_sl - self.E * self.K_sh) * self.sigma  # (12)
         dpsi_star = (psi - self.psi_star) / self.T_psi  # (18)
-        du_star = q_tilde * dq_tilde / den_star - q2 * (
-            2.0 * self.sigma * dsigma + self.a * dpsi_star
-        ) / (2.0 * den_star * den_star)  # (31)
-        de_star = -e_star * du_star
-        vg, dvg_dq = self.v_g.value_and_slope(q_tilde)
-        kq = self.K * q_tilde
-        dq_r = dq_d - e_star * kq + (1.0 - e_star) * vg  # (8)
-        ddq_r = ddq_d - de_star * (kq + vg) - e_star * self.K * dq_tilde + (
-            1.0 - e_star
-        ) * dvg_dq * dq_tilde  # (14)
-        return dq_r, ddq_r
+        psi_star = self.psi_star
+        vg_lin = self.v_g.tau_bar is None
+        E, E_star, dq_r, ddq_r = [], [], [], []
+        for i, (qt, dqt, sig, sb2, k, ksl, ksh, a, kg, dqd, ddqd) in enumerate(
+            zip(
+                q_tilde.tolist(), dq_tilde.tolist(), self.sigma.tolist(), self._sb2, self._k,
+                self._ksl, self._ksh, self._a, self._kg, dq_d.tolist(), ddq_d.tolist(),
+                strict=True,
+            )
+        ):
+            q2 = qt * qt
+            den = sb2 + sig * sig
+            e = math.exp(-0.5 * q2 / den)  # (10)-(11)
+            den_s = den + a * psi_star
+            es = math.exp(-0.5 * q2 / den_s)  # (16)-(17)
+            dsig = (ksl - e * ksh) * sig  # (12)
+            du = qt * dqt / den_s - q2 * (2.0 * sig * dsig + a * dpsi_star) / (
+                2.0 * den_s * den_s
+            )  # (31)
+            des = -es * du
+            if vg_lin:
+                vg, dvg = -kg * qt, -kg
+            else:
+                tb, kgb = self._tau_bar[i], self._kgb[i]
+                th = math.tanh(kg * qt / tb)
+                vg, dvg = -tb * th - kgb * qt, -kg * (1.0 - th * th) - kgb
+            kq = k * qt
+            E.append(e)
+            E_star.append(es)
+            dq_r.append(dqd - es * kq + (1.0 - es) * vg)  # (8)
+            ddq_r.append(ddqd - des * (kq + vg) - es * k * dqt + (1.0 - es) * dvg * dqt)  # (14)
+        self.E = np.array(E)
+        self.E_star = np.array(E_star)
+        return np.array(dq_r), np.array(ddq_r)
 
     def advance(self, psi: float) -> None:
         """Integrate sigma (12) and psi* (18) over one step, exactly for E, psi held constant."""

@@ -72,6 +72,8 @@ class AdaptiveController:
             else initial_estimate(self.nominal, cfg.initial_mass_scale)
         )
         self._k_sqrt = np.sqrt(cfg.K)
+        self._k_uniform = float(cfg.K[0]) if np.all(cfg.K == cfg.K[0]) else None
+        self._q_identity = bool(np.all(cfg.Q == 1.0))
         self.diag = Diagnostics()
         self.reset()
 
@@ -111,22 +113,31 @@ class AdaptiveController:
         pi_hat = self.adaptation.pi_hat
         filt = self.filtered
         filt.update(q, dq, self._tau_prev if tau_applied is None else tau_applied)
-        y_tilde = filt.W @ pi_hat - filt.y  # prediction error
-        psi = uncertainty(y_tilde, filt.y, cfg.Q, cfg.y_bar)  # (19)
+        y_tilde = filt.W @ pi_hat
+        y_tilde -= filt.y  # prediction error
+        if self._q_identity:  # (19) with Q = I
+            psi = float(y_tilde @ y_tilde) / (float(filt.y @ filt.y) + cfg.y_bar)
+        else:
+            psi = uncertainty(y_tilde, filt.y, cfg.Q, cfg.y_bar)
         q_d, dq_d, ddq_d = self.trajectory(t)
         q_tilde = q - q_d
         dq_r, ddq_r = self.blending.reference(q_tilde, dq - dq_d, dq_d, ddq_d, psi)
         s = dq - dq_r
         y_r = self.regressors.slotine_li(q, dq, dq_r, ddq_r)
         if self.adaptation.active:
-            self.nominal.set_parameters(pi_hat)
+            self.nominal.set_parameters(pi_hat, self.adaptation.links)
         m_hat = self.nominal.mass_matrix(q)
-        ks = self._k_sqrt
-        tau = y_r @ pi_hat - ks * (m_hat @ (ks * s))  # (13), H = K^1/2 M_hat K^1/2
+        tau = y_r @ pi_hat  # (13)
+        if self._k_uniform is not None:
+            tau -= self._k_uniform * (m_hat @ s)  # H = K M_hat
+        else:
+            ks = self._k_sqrt
+            tau -= ks * (m_hat @ (ks * s))  # H = K^1/2 M_hat K^1/2
         d = self.diag
         d.pi_hat = pi_hat.copy()
         if self.adaptation.active:
-            l = y_r.T @ s + cfg.kappa * (filt.W.T @ y_tilde)  # (15)
+            l = y_r.T @ s
+            l += cfg.kappa * (filt.W.T @ y_tilde)  # (15)
             d.dDM = self.adaptation.step(l)
         self.blending.advance(psi)
         d.t = t

@@ -10,6 +10,7 @@ import pinocchio as pin
 from protocol.robot import LWR4PLUS_XML, N_JOINTS
 
 N_PARAMS = 10 * N_JOINTS
+_LOWER = np.tril_indices(N_JOINTS, -1)
 
 
 class NominalModel:
@@ -32,15 +33,17 @@ class NominalModel:
         """Y(q, dq, ddq) (7, 70) with Y pi = M ddq + C dq + g (a fresh copy)."""
         return pin.computeJointTorqueRegressor(self.model, self.data, q, dq, ddq).copy()
 
-    def set_parameters(self, pi: np.ndarray) -> None:
-        """Use ``pi`` (70,) as the model's link parameters (for M_hat, g_hat)."""
-        for i in range(N_JOINTS):
+    def set_parameters(self, pi: np.ndarray, links: np.ndarray | None = None) -> None:
+        """Use ``pi`` (70,) as the model's link parameters (for M_hat, g_hat); ``links``
+        (0-based) restricts the update to those links."""
+        for i in range(N_JOINTS) if links is None else links.tolist():
             self.model.inertias[i + 1] = pin.Inertia.FromDynamicParameters(pi[10 * i : 10 * i + 10])
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """M(q) (7, 7) with the current parameters (CRBA fills the upper triangle)."""
-        m = pin.crba(self.model, self.data, q)
-        return np.triu(m) + np.triu(m, 1).T
+        m = pin.crba(self.model, self.data, q).copy()
+        m[_LOWER] = m.T[_LOWER]
+        return m
 
     def gravity(self, q: np.ndarray) -> np.ndarray:
         """g(q) (7,) with the current parameters."""

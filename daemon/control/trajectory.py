@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,13 +26,23 @@ class Trajectory:
         """Constant q_d = q0."""
         return Trajectory(np.asarray(q0, dtype=float), np.zeros(N_JOINTS), 0.0)
 
+    def __post_init__(self) -> None:
+        for name in ("q0", "q_dev"):
+            a = np.array(getattr(self, name), dtype=float)
+            if a.shape != (N_JOINTS,):
+                raise ValueError(f"Trajectory.{name}: shape {a.shape}, expected ({N_JOINTS},)")
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+        z = np.zeros(N_JOINTS)
+        z.setflags(write=False)
+        object.__setattr__(self, "_rest", (self.q0, z, z))
+
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(q_d, dq_d, ddq_d) at time t [s]."""
+        """(q_d, dq_d, ddq_d) at time t [s] (read-only arrays for regulation)."""
         if self.omega == 0.0:
-            z = np.zeros(N_JOINTS)
-            return self.q0 + 0.0, z, z.copy()
-        c = np.cos(self.omega * t)
-        s = np.sin(self.omega * t)
+            return self._rest  # type: ignore[attr-defined, no-any-return]
+        c = math.cos(self.omega * t)
+        s = math.sin(self.omega * t)
         return (
             self.q0 + self.q_dev * (1.0 - c),
             self.q_dev * (self.omega * s),
