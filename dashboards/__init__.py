@@ -1,0 +1,1 @@
+"""Rerun blueprint, 3D helpers and paper-style report figures for eava runs."""

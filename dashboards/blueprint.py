@@ -1,0 +1,103 @@
+"""Default Rerun layout for the daemon's telemetry: one tab per concern of the paper.
+
+Tabs: blending (E*, σ, ψ, ψ*, E), adaptation (m̂, π̂, ΔD_M, ỹ), tracking (q̃, s, τ with ±τ_max),
+timing (compute, rtt, late, missed, status), 3D (the arm at q, ghost at q_d). Entity paths are
+those of ``daemon.telemetry``.
+"""
+
+from __future__ import annotations
+
+import rerun as rr
+import rerun.blueprint as rrb
+
+from daemon.telemetry import ARM, M_HAT, PI_HAT, TAU_LIMIT, joint_paths
+from protocol.robot import JOINT_NAMES, LINK_NAMES
+
+
+def _series(name: str, *contents: str) -> rrb.TimeSeriesView:
+    return rrb.TimeSeriesView(name=name, origin="/", contents=list(contents))
+
+
+def _blending() -> rrb.Container:
+    return rrb.Vertical(
+        _series("E* — eAVA weight (16)", "blending/E_star/**"),
+        _series("σ — internal state (12)", "blending/sigma/**"),
+        _series("ψ, ψ* — uncertainty measure (18)–(19)", "blending/psi", "blending/psi_star"),
+        _series("E — AVA weight (10)", "blending/E/**"),
+        name="blending",
+    )
+
+
+def _adaptation() -> rrb.Container:
+    per_link = [_series(f"π̂ {link}", f"{PI_HAT}/{link}") for link in LINK_NAMES]
+    return rrb.Horizontal(
+        rrb.Vertical(
+            _series("m̂ — estimated link masses [kg]", f"{M_HAT}/**"),
+            _series("ΔD_M — parameter update (5)", "adaptation/dDM"),
+            _series("ỹ — prediction error [Nm]", "adaptation/y_tilde/**"),
+        ),
+        rrb.Grid(*per_link, grid_columns=2, name="π̂ per link"),
+        column_shares=[1, 1],
+        name="adaptation",
+    )
+
+
+def _tracking() -> rrb.Container:
+    tau = [
+        _series(f"τ {j} [Nm]", f"tracking/tau/{j}", lim)
+        for j, lim in zip(JOINT_NAMES, joint_paths(TAU_LIMIT), strict=True)
+    ]
+    return rrb.Vertical(
+        _series("q̃ = q − q_d [rad]", "tracking/q_tilde/**"),
+        _series("s — sliding variable [rad/s]", "tracking/s/**"),
+        rrb.Grid(*tau, grid_columns=4, name="τ with ±τ_max"),
+        row_shares=[1, 1, 2],
+        name="tracking",
+    )
+
+
+def _timing() -> rrb.Container:
+    return rrb.Vertical(
+        _series("compute, rtt [µs]", "timing/compute_us", "timing/rtt_us"),
+        _series("late, missed [ticks]", "timing/late", "timing/missed"),
+        _series("safety flags, session state, quality", "status/**"),
+        name="timing",
+    )
+
+
+def default_blueprint() -> rrb.Blueprint:
+    """The default layout: tabs blending, adaptation, tracking, timing, 3D; timeline ``t``."""
+    return rrb.Blueprint(
+        rrb.Tabs(
+            _blending(),
+            _adaptation(),
+            _tracking(),
+            _timing(),
+            rrb.Spatial3DView(name="3D", origin=ARM),
+            active_tab=0,
+        ),
+        rrb.TimePanel(timeline="t"),
+        collapse_panels=False,
+    )
+
+
+def serve_web(
+    recording: rr.RecordingStream | None = None,
+    *,
+    grpc_port: int = 9876,
+    web_port: int = 9090,
+    open_browser: bool = False,
+    blueprint: rrb.Blueprint | None = None,
+) -> str:
+    """Serve ``recording`` over gRPC and Rerun's web viewer over HTTP; returns the viewer URL.
+
+    recording: a stream with no other sink (``None``: the global one); the servers live as long
+    as the process and the stream.
+    """
+    grpc_url = rr.serve_grpc(
+        grpc_port=grpc_port,
+        default_blueprint=blueprint if blueprint is not None else default_blueprint(),
+        recording=recording,
+    )
+    rr.serve_web_viewer(web_port=web_port, open_browser=open_browser, connect_to=grpc_url)
+    return f"http://localhost:{web_port}/?url={grpc_url}"
