@@ -1,0 +1,559 @@
+"""KUKA FRI 1.x datagram codec (KRC2lr / LWR 4+), byte for byte as KUKA's ``friComm.h``.
+
+The box sends one MSR (916 bytes, id 0x2006) per cycle; the remote answers with one CMD
+(376 bytes, id 0x1005) echoing the MSR's sendSeqCount in reflSeqCount. Little endian, float32 on
+the wire; here floats are Python floats and float64 read-only arrays (exact widenings of float32).
+Flat arrays keep the wire's row-major order: Cartesian frames (12,) are 3x4, the Jacobian (42,)
+is 6x7 (rows X Y Z RZ RY RX), the mass matrix (49,) is 7x7.
+
+``quality`` is signed here (INVALID is -1); on the wire it is the u16 two's complement (0xFFFF).
+Compare messages field by field (the dataclasses hold arrays, so ``==`` is identity).
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+import re
+import struct
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+
+# --- constants (friComm.h) ---------------------------------------------------------------------
+
+LBR_MNJ = 7  # joints
+FRI_USER_SIZE = 16  # KRL user data entries
+FRI_CART_FRM_DIM = 12  # 3x4 frame, row-major
+FRI_CART_VEC = 6
+FRI_DEFAULT_PORT = 49938  # UDP port the remote PC binds
+
+FRI_DATAGRAM_ID_MSR = 0x2006
+FRI_DATAGRAM_ID_CMD = 0x1005
+MSR_SIZE = 916
+CMD_SIZE = 376
+
+FRI_STATE_OFF = 0
+FRI_STATE_MON = 1
+FRI_STATE_CMD = 2
+
+FRI_QUALITY_INVALID = -1
+FRI_QUALITY_UNACCEPTABLE = 0
+FRI_QUALITY_BAD = 1
+FRI_QUALITY_OK = 2
+FRI_QUALITY_PERFECT = 3
+
+FRI_CTRL_OTHER = 0
+FRI_CTRL_POSITION = 1
+FRI_CTRL_CART_IMP = 2
+FRI_CTRL_JNT_IMP = 3
+
+FRI_CMD_JNTPOS = 0x0001
+FRI_CMD_JNTTRQ = 0x0004
+FRI_CMD_JNTSTIFF = 0x0010
+FRI_CMD_JNTDAMP = 0x0020
+FRI_CMD_CARTPOS = 0x0100
+FRI_CMD_TCPFT = 0x0400
+FRI_CMD_CARTSTIFF = 0x1000
+FRI_CMD_CARTDAMP = 0x2000
+# Torque control: joint impedance with zero stiffness and damping, torque in addJntTrq.
+FRI_CMD_TORQUE = FRI_CMD_JNTPOS | FRI_CMD_JNTSTIFF | FRI_CMD_JNTDAMP | FRI_CMD_JNTTRQ
+
+MSR_FORMAT = "<4H16f16i2Hf2H3f4fI4H7f7f12f7f7f12f12f7f7f6f42f49f7f"
+CMD_FORMAT = "<4H16f16i2HI7f12f7f6f7f7f6f6f"
+
+_STATES = (FRI_STATE_OFF, FRI_STATE_MON, FRI_STATE_CMD)
+_QUALITIES = range(FRI_QUALITY_INVALID, FRI_QUALITY_PERFECT + 1)
+
+# Field tables in wire order: (name, struct code, count). "_"-names are not dataclass fields
+# (packet size, datagram id and fill are fixed by the codec).
+_Layout = tuple[tuple[str, str, int], ...]
+_HEAD: _Layout = (
+    ("send_seq", "H", 1),
+    ("refl_seq", "H", 1),
+    ("_packet_size", "H", 1),
+    ("_datagram_id", "H", 1),
+)
+_KRL: _Layout = (
+    ("real_data", "f", FRI_USER_SIZE),
+    ("int_data", "i", FRI_USER_SIZE),
+    ("bool_data", "H", 1),
+    ("_fill", "H", 1),
+)
+_MSR_LAYOUT: _Layout = (
+    *_HEAD,
+    *_KRL,
+    ("timestamp", "f", 1),
+    ("state", "H", 1),
+    ("quality", "H", 1),
+    ("desired_msr_sample_time", "f", 1),
+    ("desired_cmd_sample_time", "f", 1),
+    ("safety_limits", "f", 1),
+    ("answer_rate", "f", 1),
+    ("latency", "f", 1),
+    ("jitter", "f", 1),
+    ("miss_rate", "f", 1),
+    ("miss_counter", "I", 1),
+    ("power", "H", 1),
+    ("control", "H", 1),
+    ("error", "H", 1),
+    ("warning", "H", 1),
+    ("temperature", "f", LBR_MNJ),
+    ("msr_jnt_pos", "f", LBR_MNJ),
+    ("msr_cart_pos", "f", FRI_CART_FRM_DIM),
+    ("cmd_jnt_pos", "f", LBR_MNJ),
+    ("cmd_jnt_pos_fri_offset", "f", LBR_MNJ),
+    ("cmd_cart_pos", "f", FRI_CART_FRM_DIM),
+    ("cmd_cart_pos_fri_offset", "f", FRI_CART_FRM_DIM),
+    ("msr_jnt_trq", "f", LBR_MNJ),
+    ("est_ext_jnt_trq", "f", LBR_MNJ),
+    ("est_ext_tcp_ft", "f", FRI_CART_VEC),
+    ("jacobian", "f", FRI_CART_VEC * LBR_MNJ),
+    ("mass_matrix", "f", LBR_MNJ * LBR_MNJ),
+    ("gravity", "f", LBR_MNJ),
+)
+_CMD_LAYOUT: _Layout = (
+    *_HEAD,
+    *_KRL,
+    ("cmd_flags", "I", 1),
+    ("jnt_pos", "f", LBR_MNJ),
+    ("cart_pos", "f", FRI_CART_FRM_DIM),
+    ("add_jnt_trq", "f", LBR_MNJ),
+    ("add_tcp_ft", "f", FRI_CART_VEC),
+    ("jnt_stiffness", "f", LBR_MNJ),
+    ("jnt_damping", "f", LBR_MNJ),
+    ("cart_stiffness", "f", FRI_CART_VEC),
+    ("cart_damping", "f", FRI_CART_VEC),
+)
+
+# Fields the daemon (MSR) and the simulator (CMD) act on: decoding rejects non-finite values here.
+MSR_FINITE_FIELDS = (
+    "timestamp",
+    "msr_jnt_pos",
+    "cmd_jnt_pos",
+    "cmd_jnt_pos_fri_offset",
+    "msr_jnt_trq",
+    "est_ext_jnt_trq",
+    "gravity",
+)
+CMD_FINITE_FIELDS = ("jnt_pos", "add_jnt_trq", "jnt_stiffness", "jnt_damping")
+
+_INT_RANGE = {"H": (0, 0xFFFF), "I": (0, 0xFFFFFFFF), "i": (-(1 << 31), (1 << 31) - 1)}
+_F32_MAX = float(np.finfo(np.float32).max)
+
+
+Buffer = bytes | bytearray | memoryview
+
+
+class FriDecodeError(ValueError):
+    """A datagram that is not a valid FRI 1.x MSR/CMD; the message names what was wrong."""
+
+
+# --- messages ----------------------------------------------------------------------------------
+
+
+def _zeros(n: int) -> Any:
+    z = np.zeros(n)
+    z.setflags(write=False)
+    return field(default_factory=lambda: z)
+
+
+def _izeros(n: int) -> Any:
+    z = np.zeros(n, dtype=np.int64)
+    z.setflags(write=False)
+    return field(default_factory=lambda: z)
+
+
+def _check_fields(obj: Any, layout: _Layout) -> None:
+    """Shape and range checks for a message built by hand; arrays become read-only copies."""
+    what = type(obj).__name__
+    for name, code, count in layout:
+        if name.startswith("_"):
+            continue
+        value = getattr(obj, name)
+        where = f"{what}.{name}"
+        if count > 1:
+            a = np.asarray(value)
+            kinds, dtype = ("fiu", np.float64) if code == "f" else ("iu", np.int64)
+            if a.dtype.kind not in kinds:
+                raise ValueError(f"{where}: dtype {a.dtype}, expected {np.dtype(dtype)}")
+            if a.shape != (count,):
+                raise ValueError(f"{where}: shape {a.shape}, expected ({count},)")
+            if code != "f":
+                lo, hi = _INT_RANGE[code]
+                if a.min() < lo or a.max() > hi:
+                    raise ValueError(f"{where}: value outside [{lo}, {hi}]")
+            a = np.array(a, dtype=dtype)
+            a.setflags(write=False)
+            object.__setattr__(obj, name, a)
+        elif code == "f":
+            if isinstance(value, bool) or not isinstance(
+                value, (int, float, np.integer, np.floating)
+            ):
+                raise ValueError(f"{where}: expected float, got {type(value).__name__}")
+            object.__setattr__(obj, name, float(value))
+        else:
+            if isinstance(value, bool):
+                raise ValueError(f"{where}: expected int, got bool")
+            try:
+                i = operator.index(value)
+            except TypeError:
+                raise ValueError(f"{where}: expected int, got {type(value).__name__}") from None
+            lo, hi = _INT_RANGE[code]
+            if name == "quality":
+                lo, hi = FRI_QUALITY_INVALID, FRI_QUALITY_PERFECT
+            elif name == "state":
+                lo, hi = FRI_STATE_OFF, FRI_STATE_CMD
+            if not lo <= i <= hi:
+                raise ValueError(f"{where}: {i} outside [{lo}, {hi}]")
+            object.__setattr__(obj, name, i)
+
+
+@dataclass(frozen=True, eq=False)
+class FriMsr:
+    """One measurement datagram (box → remote). Times [s], angles [rad], torques [Nm].
+
+    Header: send_seq, refl_seq (u16). KRL block ($FRI_TO_*): real_data (16,), int_data (16,)
+    int32 values, bool_data (u16 bit mask). Interface: timestamp [s], state (FRI_STATE_*),
+    quality (FRI_QUALITY_*), desired sample times [s], safety_limits, statistics (answer_rate,
+    latency [s], jitter [s], miss_rate, miss_counter). Robot: power (bit per drive), control
+    (FRI_CTRL_*), error, warning, temperature (7,). Data: see the module docstring for layouts.
+    """
+
+    send_seq: int = 0
+    refl_seq: int = 0
+    real_data: np.ndarray = _zeros(FRI_USER_SIZE)
+    int_data: np.ndarray = _izeros(FRI_USER_SIZE)
+    bool_data: int = 0
+    timestamp: float = 0.0
+    state: int = FRI_STATE_OFF
+    quality: int = FRI_QUALITY_UNACCEPTABLE
+    desired_msr_sample_time: float = 0.0
+    desired_cmd_sample_time: float = 0.0
+    safety_limits: float = 0.0
+    answer_rate: float = 0.0
+    latency: float = 0.0
+    jitter: float = 0.0
+    miss_rate: float = 0.0
+    miss_counter: int = 0
+    power: int = 0
+    control: int = FRI_CTRL_OTHER
+    error: int = 0
+    warning: int = 0
+    temperature: np.ndarray = _zeros(LBR_MNJ)
+    msr_jnt_pos: np.ndarray = _zeros(LBR_MNJ)
+    msr_cart_pos: np.ndarray = _zeros(FRI_CART_FRM_DIM)
+    cmd_jnt_pos: np.ndarray = _zeros(LBR_MNJ)
+    cmd_jnt_pos_fri_offset: np.ndarray = _zeros(LBR_MNJ)
+    cmd_cart_pos: np.ndarray = _zeros(FRI_CART_FRM_DIM)
+    cmd_cart_pos_fri_offset: np.ndarray = _zeros(FRI_CART_FRM_DIM)
+    msr_jnt_trq: np.ndarray = _zeros(LBR_MNJ)
+    est_ext_jnt_trq: np.ndarray = _zeros(LBR_MNJ)
+    est_ext_tcp_ft: np.ndarray = _zeros(FRI_CART_VEC)
+    jacobian: np.ndarray = _zeros(FRI_CART_VEC * LBR_MNJ)
+    mass_matrix: np.ndarray = _zeros(LBR_MNJ * LBR_MNJ)
+    gravity: np.ndarray = _zeros(LBR_MNJ)
+
+    def __post_init__(self) -> None:
+        _check_fields(self, _MSR_LAYOUT)
+
+
+@dataclass(frozen=True, eq=False)
+class FriCmd:
+    """One command datagram (remote → box). Angles [rad], torques [Nm], stiffness [Nm/rad].
+
+    Header: send_seq, refl_seq (u16; refl_seq echoes the MSR's send_seq). KRL block
+    ($FRI_FRM_*): real_data (16,), int_data (16,) int32 values, bool_data. cmd_flags
+    (FRI_CMD_*), jnt_pos (7,), cart_pos (12,), add_jnt_trq (7,), add_tcp_ft (6,),
+    jnt_stiffness (7,), jnt_damping (7,) normalized, cart_stiffness (6,), cart_damping (6,).
+    """
+
+    send_seq: int = 0
+    refl_seq: int = 0
+    real_data: np.ndarray = _zeros(FRI_USER_SIZE)
+    int_data: np.ndarray = _izeros(FRI_USER_SIZE)
+    bool_data: int = 0
+    cmd_flags: int = 0
+    jnt_pos: np.ndarray = _zeros(LBR_MNJ)
+    cart_pos: np.ndarray = _zeros(FRI_CART_FRM_DIM)
+    add_jnt_trq: np.ndarray = _zeros(LBR_MNJ)
+    add_tcp_ft: np.ndarray = _zeros(FRI_CART_VEC)
+    jnt_stiffness: np.ndarray = _zeros(LBR_MNJ)
+    jnt_damping: np.ndarray = _zeros(LBR_MNJ)
+    cart_stiffness: np.ndarray = _zeros(FRI_CART_VEC)
+    cart_damping: np.ndarray = _zeros(FRI_CART_VEC)
+
+    def __post_init__(self) -> None:
+        _check_fields(self, _CMD_LAYOUT)
+
+
+# --- codec tables ------------------------------------------------------------------------------
+#
+# Encoding packs the whole datagram with the reference format. Decoding reads the float arrays
+# with one numpy conversion of the datagram as float32 slots (every field is 4-byte aligned and
+# float arrays hold nothing else), and the remaining fields with sub-structs of the reference
+# format; both agree with it byte for byte (checked at import and in the tests).
+
+
+def _expand(fmt: str) -> str:
+    return "".join(c * int(n or 1) for n, c in re.findall(r"(\d*)([a-zA-Z])", fmt))
+
+
+@dataclass(frozen=True)
+class _Codec:
+    """Precomputed structs and positions for one datagram type."""
+
+    cls: type[Any]
+    whole: struct.Struct  # the reference format: the whole datagram
+    size: int
+    datagram_id: int
+    order: tuple[
+        tuple[str, int, bool], ...
+    ]  # dataclass fields in wire order: (name, count, finite)
+    offsets: dict[str, int]  # byte offset of every wire field
+    floats: tuple[tuple[str, int, int], ...]  # float arrays: (name, first slot, end slot)
+    runs: tuple[tuple[int, struct.Struct, tuple[tuple[str, int, int], ...]], ...]
+    finite_slots: np.ndarray  # float32 slots that must be finite
+    finite: tuple[str, ...]
+
+
+def _codec(
+    cls: type[Any], layout: _Layout, fmt: str, size: int, did: int, finite: tuple[str, ...]
+) -> _Codec:
+    s = struct.Struct(fmt)
+    table = "<" + "".join(f"{n}{c}" for _, c, n in layout)
+    if _expand(table) != _expand(fmt) or s.size != size:
+        raise ImportError(f"protocol.fri: {cls.__name__} layout disagrees with {fmt}")
+    if [n for n, _, _ in layout if not n.startswith("_")] != [f.name for f in fields(cls)]:
+        raise ImportError(f"protocol.fri: {cls.__name__} fields disagree with its layout")
+    offsets: dict[str, int] = {}
+    floats: list[tuple[str, int, int]] = []
+    runs: list[tuple[int, struct.Struct, tuple[tuple[str, int, int], ...]]] = []
+    slots: list[int] = []
+    run: list[tuple[str, str, int]] = []
+    run_start = offset = 0
+
+    def close_run() -> None:
+        items, index = [], 0
+        for name, _, count in run:
+            if not name.startswith("_"):
+                items.append((name, index, count))
+            index += count
+        fmt_run = "<" + "".join(f"{n}{c}" for _, c, n in run)
+        runs.append((run_start, struct.Struct(fmt_run), tuple(items)))
+        run.clear()
+
+    for name, code, count in layout:
+        offsets[name] = offset
+        width = struct.calcsize("<" + code)
+        if offset % 4 and width == 4:
+            raise ImportError(f"protocol.fri: {cls.__name__}.{name} is not 4-byte aligned")
+        if code == "f" and name in finite:
+            slots.extend(range(offset // 4, offset // 4 + count))
+        if code == "f" and count > 1:
+            if run:
+                close_run()
+            floats.append((name, offset // 4, offset // 4 + count))
+        else:
+            if not run:
+                run_start = offset
+            run.append((name, code, count))
+        offset += count * width
+    if run:
+        close_run()
+    order = tuple(
+        (name, count, name in finite) for name, _, count in layout if not name.startswith("_")
+    )
+    return _Codec(
+        cls=cls,
+        whole=s,
+        size=size,
+        datagram_id=did,
+        order=order,
+        offsets=offsets,
+        floats=tuple(floats),
+        runs=tuple(runs),
+        finite_slots=np.array(slots, dtype=np.intp),
+        finite=finite,
+    )
+
+
+_MSR = _codec(FriMsr, _MSR_LAYOUT, MSR_FORMAT, MSR_SIZE, FRI_DATAGRAM_ID_MSR, MSR_FINITE_FIELDS)
+_CMD = _codec(FriCmd, _CMD_LAYOUT, CMD_FORMAT, CMD_SIZE, FRI_DATAGRAM_ID_CMD, CMD_FINITE_FIELDS)
+MSR_OFFSETS: dict[str, int] = _MSR.offsets  # byte offset of each field in the MSR datagram
+CMD_OFFSETS: dict[str, int] = _CMD.offsets  # byte offset of each field in the CMD datagram
+_HEADER = struct.Struct("<4H")
+_F4 = np.dtype("<f4")
+
+
+# --- encode / decode ---------------------------------------------------------------------------
+
+
+def _out_of_f32(values: list[Any]) -> bool:
+    return any(isinstance(v, float) and math.isfinite(v) and abs(v) > _F32_MAX for v in values)
+
+
+def _encode(c: _Codec, msg: Any) -> bytes:
+    if not isinstance(msg, c.cls):
+        raise TypeError(f"expected {c.cls.__name__}, got {type(msg).__name__}")
+    what = c.cls.__name__
+    values: list[Any] = [msg.send_seq, msg.refl_seq, c.size, c.datagram_id]
+    d = msg.__dict__
+    for name, count, finite in c.order[2:]:
+        v = d[name]
+        if count == 1:
+            if finite and not math.isfinite(v):
+                raise ValueError(f"{what}.{name}: non-finite value")
+            values.append(v & 0xFFFF if name == "quality" else v)
+            if name == "bool_data":
+                values.append(0)  # fill
+        else:
+            lst = v.tolist()
+            # A sum is finite if every term is; an overflowing sum falls through to the check.
+            if finite and not math.isfinite(sum(lst)) and not all(map(math.isfinite, lst)):
+                raise ValueError(f"{what}.{name}: non-finite value")
+            values.extend(lst)
+    try:
+        return c.whole.pack(*values)
+    except (OverflowError, struct.error):
+        for name, _, _ in c.order:
+            v = d[name]
+            if _out_of_f32(v.tolist() if isinstance(v, np.ndarray) else [v]):
+                raise ValueError(f"{what}.{name}: finite value outside float32 range") from None
+        raise
+
+
+def _decode(c: _Codec, data: Buffer) -> Any:
+    what = c.cls.__name__
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise FriDecodeError(f"{what}: expected bytes, got {type(data).__name__}")
+    data = bytes(data) if not isinstance(data, bytes) else data
+    n = len(data)
+    if n < _HEADER.size:
+        raise FriDecodeError(f"{what}: {n} bytes, too short for a header (expected {c.size})")
+    _, _, packet_size, datagram_id = _HEADER.unpack_from(data)
+    if datagram_id != c.datagram_id:
+        raise FriDecodeError(
+            f"{what}.datagram_id: 0x{datagram_id:04x}, expected 0x{c.datagram_id:04x}"
+        )
+    if packet_size != c.size:
+        raise FriDecodeError(f"{what}.packet_size: {packet_size}, expected {c.size}")
+    if n != c.size:
+        raise FriDecodeError(f"{what}: {n} bytes, expected {c.size}")
+    with np.errstate(invalid="ignore"):  # widening a signalling NaN sets the invalid flag
+        f64 = np.frombuffer(data, dtype=_F4).astype(np.float64)
+    f64.setflags(write=False)
+    # float32 values cannot overflow a float64 sum: the sum is finite iff every term is.
+    # (A Python sum: inf - inf gives nan without a numpy warning.)
+    if not math.isfinite(sum(f64[c.finite_slots].tolist())):
+        for name in c.finite:
+            start = c.offsets[name] // 4
+            count = next(k for n_, k, _ in c.order if n_ == name)
+            if not np.isfinite(f64[start : start + count]).all():
+                raise FriDecodeError(f"{what}.{name}: non-finite value")
+    out: dict[str, Any] = {}
+    for offset, st, items in c.runs:
+        vals = st.unpack_from(data, offset)
+        for name, i, count in items:
+            if count == 1:
+                out[name] = vals[i]
+            else:
+                a = np.array(vals[i : i + count], dtype=np.int64)
+                a.setflags(write=False)
+                out[name] = a
+    for name, start, stop in c.floats:
+        out[name] = f64[start:stop]
+    if "quality" in out:
+        quality = out["quality"]
+        if quality >= 0x8000:
+            quality -= 0x10000
+        if quality not in _QUALITIES:
+            raise FriDecodeError(f"{what}.quality: {quality}, expected one of -1..3")
+        out["quality"] = quality
+        if out["state"] not in _STATES:
+            raise FriDecodeError(f"{what}.state: {out['state']}, expected one of 0 1 2")
+    obj: Any = object.__new__(c.cls)  # fields are checked above; skip __post_init__'s copies
+    obj.__dict__.update(out)
+    return obj
+
+
+def encode_msr(msr: FriMsr) -> bytes:
+    """FriMsr → 916-byte datagram. ValueError naming the field for a non-finite value in
+    MSR_FINITE_FIELDS or a finite value beyond float32 range."""
+    return _encode(_MSR, msr)
+
+
+def decode_msr(data: Buffer) -> FriMsr:
+    """916-byte datagram → FriMsr. Raises only FriDecodeError (wrong length, datagram id,
+    packetSize, state, quality; non-finite value in MSR_FINITE_FIELDS)."""
+    return _decode(_MSR, data)
+
+
+def encode_cmd(cmd: FriCmd) -> bytes:
+    """FriCmd → 376-byte datagram. ValueError naming the field for a non-finite value in
+    CMD_FINITE_FIELDS or a finite value beyond float32 range."""
+    return _encode(_CMD, cmd)
+
+
+def decode_cmd(data: Buffer) -> FriCmd:
+    """376-byte datagram → FriCmd. Raises only FriDecodeError (wrong length, datagram id,
+    packetSize; non-finite value in CMD_FINITE_FIELDS)."""
+    return _decode(_CMD, data)
+
+
+# --- helpers -----------------------------------------------------------------------------------
+
+_CMD_DEFAULTS: dict[str, Any] = dict(vars(FriCmd()))
+_ZERO_TAU = np.zeros(LBR_MNJ)
+
+
+def _u16(name: str, value: object) -> int:
+    if isinstance(value, bool):
+        raise ValueError(f"{name}: expected int, got bool")
+    try:
+        i = operator.index(value)  # type: ignore[arg-type]
+    except TypeError:
+        raise ValueError(f"{name}: expected int, got {type(value).__name__}") from None
+    if not 0 <= i <= 0xFFFF:
+        raise ValueError(f"{name}: {i} outside [0, 65535]")
+    return i
+
+
+def seq_next(n: int) -> int:
+    """The sequence counter after ``n`` (16-bit, 65535 → 0)."""
+    return (_u16("seq_next", n) + 1) & 0xFFFF
+
+
+def torque_cmd(msr: FriMsr, tau_add: object, send_seq: int, *, krl: FriCmd | None = None) -> FriCmd:
+    """The torque-mode CMD answering ``msr``: flags FRI_CMD_TORQUE, jnt_pos = cmd_jnt_pos +
+    cmd_jnt_pos_fri_offset, zero stiffness and damping, add_jnt_trq = tau_add [Nm] (added by
+    the box to its gravity model), refl_seq = msr.send_seq. KRL block copied from ``krl``
+    (e.g. the previous command) or zero."""
+    tau = np.array(tau_add, dtype=np.float64)
+    if tau.shape != (LBR_MNJ,):
+        raise ValueError(f"torque_cmd.tau_add: shape {tau.shape}, expected ({LBR_MNJ},)")
+    if not np.isfinite(tau).all():
+        raise ValueError("torque_cmd.tau_add: non-finite value")
+    send_seq = _u16("torque_cmd.send_seq", send_seq)
+    tau.setflags(write=False)
+    jnt_pos = msr.cmd_jnt_pos + msr.cmd_jnt_pos_fri_offset
+    jnt_pos.setflags(write=False)
+    out = dict(_CMD_DEFAULTS)
+    out.update(
+        send_seq=send_seq,
+        refl_seq=msr.send_seq,
+        cmd_flags=FRI_CMD_TORQUE,
+        jnt_pos=jnt_pos,
+        add_jnt_trq=tau,
+    )
+    if krl is not None:
+        out.update(real_data=krl.real_data, int_data=krl.int_data, bool_data=krl.bool_data)
+    obj = object.__new__(FriCmd)  # every field is checked or a default; skip the copies
+    obj.__dict__.update(out)
+    return obj
+
+
+def mirror_cmd(msr: FriMsr, send_seq: int, *, krl: FriCmd | None = None) -> FriCmd:
+    """The CMD for MON (or power off): torque-mode flags, jnt_pos mirroring the MSR, zero torque."""
+    return torque_cmd(msr, _ZERO_TAU, send_seq, krl=krl)
