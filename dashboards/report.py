@@ -62,7 +62,7 @@ class Run:
         """Controller name, with a_i for eAVA runs (as in the paper's legends)."""
         ctrl = str(self.metrics.get("controller", self.name))
         a = self.metrics.get("a")
-        if "eAVA" in ctrl and isinstance(a, int | float) and not isinstance(a, bool):
+        if "eava" in ctrl.lower() and isinstance(a, int | float) and not isinstance(a, bool):
             return f"{ctrl} (a={a:g})"
         return ctrl
 
@@ -216,7 +216,7 @@ def _fig_psi_star(runs: Sequence[Run], path: Path) -> str:
     ax = fig.add_subplot()
     _overlay(ax, runs, lambda tr: tr.get("psi_star"), "ψ*", "Uncertainty measure ψ*")
     for i, run in enumerate(runs):
-        rise = _psi_rise(run.trace) if "eAVA" in run.label else None
+        rise = _psi_rise(run.trace) if "eava" in run.label.lower() else None
         if rise is not None:
             ax.axvspan(*rise, color=_RUN_COLORS[i % len(_RUN_COLORS)], alpha=0.12, lw=0)
     return _save(fig, path)
@@ -297,7 +297,7 @@ def experiment_figures(runs: Sequence[Run], out_dir: Path, prefix: str) -> list[
         names.append(_fig_mass(runs, adapted_links(runs), out_dir / f"{prefix}_m_hat.png"))
     if any("dDM" in r.trace for r in runs):
         names.append(_fig_ddm(runs, out_dir / f"{prefix}_dDM.png"))
-    with_ext = [r for r in runs if "tau_ext" in r.trace]
+    with_ext = [r for r in runs if "tau_ext" in r.trace and np.any(r.trace["tau_ext"] != 0)]
     if with_ext:
         names.append(_fig_tau_ext(with_ext[0], out_dir / f"{prefix}_tau_ext.png"))
     return names
