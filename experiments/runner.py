@@ -1,8 +1,10 @@
 """Headless runner: controller and MuJoCo plant in lockstep in one process, deterministic.
 
-Each tick: the plant measures (q, dq), the controller steps, the command goes to the plant,
-which saturates, monitors limits and integrates 1 ms. The run ends at the duration or when the
-plant stops on a limit violation (as the KUKA box stops commanding).
+Each tick goes through the daemon's own loop (read -> step -> guard -> write) with an in-process
+endpoint: the plant measures (q, dq), the controller steps, the safety chain guards, the command
+goes to the plant, which integrates 1 ms. The run ends at the duration or when the session stops
+on a limit (the controller asked for more torque than the robot allows, or the plant left its
+range or speed limits), as the KUKA box stops commanding.
 """
 
 from __future__ import annotations
@@ -18,58 +20,21 @@ from typing import Any
 import numpy as np
 
 from daemon.control.controller import AdaptiveController
-from daemon.control.model import N_PARAMS
+from daemon.endpoint import InprocEndpoint
+from daemon.loop import ControlLoop
+from daemon.safety import SafetyChain
+from daemon.trace import TraceRecorder
 from experiments import metrics as metrics_mod
 from experiments.config import Experiment
-from protocol.robot import DT, N_JOINTS, limits
+from protocol.robot import DT, limits
 from sim_server.plant import Plant
 
-VEC_FIELDS = ("q", "dq", "q_d", "dq_d", "s", "tau", "E", "E_star", "sigma", "y_tilde", "tau_ext")
-SCALAR_FIELDS = ("psi", "psi_star", "dDM")
 
-
-class TraceRecorder:
-    """Preallocated trace arrays, one row per control tick (the trace.npz contract)."""
-
-    def __init__(self, n: int) -> None:
-        self.n = 0
-        self.t = np.zeros(n)
-        self.vec = {k: np.zeros((n, N_JOINTS)) for k in VEC_FIELDS}
-        self.scalar = {k: np.zeros(n) for k in SCALAR_FIELDS}
-        self.pi_hat = np.zeros((n, N_PARAMS))
-
-    def record(self, t: float, q: np.ndarray, dq: np.ndarray, ctrl: AdaptiveController,
-               tau_ext: np.ndarray) -> None:
-        k = self.n
-        d = ctrl.diag
-        self.t[k] = t
-        v = self.vec
-        v["q"][k] = q
-        v["dq"][k] = dq
-        v["q_d"][k] = d.q_d
-        v["dq_d"][k] = d.dq_d
-        v["s"][k] = d.s
-        v["tau"][k] = d.tau
-        v["E"][k] = d.E
-        v["E_star"][k] = d.E_star
-        v["sigma"][k] = d.sigma
-        v["y_tilde"][k] = d.y_tilde
-        v["tau_ext"][k] = tau_ext
-        self.scalar["psi"][k] = d.psi
-        self.scalar["psi_star"][k] = d.psi_star
-        self.scalar["dDM"][k] = d.dDM
-        self.pi_hat[k] = d.pi_hat
-        self.n += 1
-
-    def arrays(self, pi_true: np.ndarray, gamma: float) -> dict[str, np.ndarray]:
-        n = self.n
-        out: dict[str, np.ndarray] = {"t": self.t[:n].copy()}
-        out.update({k: a[:n].copy() for k, a in self.vec.items()})
-        out.update({k: a[:n].copy() for k, a in self.scalar.items()})
-        out["pi_hat"] = self.pi_hat[:n].copy()
-        out["pi_true"] = np.asarray(pi_true, dtype=float).copy()
-        out["gamma"] = np.asarray(float(gamma))
-        return out
+def experiment_safety() -> SafetyChain:
+    """The safety chain of experiment runs: the daemon's, with the rate limit opened to
+    1000 Nm per tick so that it never shapes the paper's transients (the clamp, the finite check
+    and the envelope guard stay as they are)."""
+    return SafetyChain(limits(), rate=1e6)
 
 
 @dataclass
@@ -116,24 +81,16 @@ def run_experiment(
     plant = Plant(plant_cfg, seed=seed, q0=q_init)
     ctrl = AdaptiveController(cfg, traj)
     rec = TraceRecorder(n_ticks)
-    tau_max = np.asarray(limits().tau_max)
+    loop = ControlLoop(InprocEndpoint(plant), ctrl, experiment_safety(), trace=rec)
     show = _progress(sys.stderr) if progress else None
-    applied = np.zeros(N_JOINTS)
     wall0 = time.perf_counter()
-    for k in range(n_ticks):
-        q, dq, _tau_msr, tau_ext = plant.measure()
-        t = k * DT
-        tau = ctrl.step(t, q, dq, applied)
-        rec.record(t, q, dq, ctrl, tau_ext)
-        plant.step(tau)
-        if plant.stopped:
-            break
-        np.clip(tau, -tau_max, tau_max, out=applied)  # what the box applied over the period
-        if show is not None and k % 250 == 0:
-            show(t, total)
+    chunk = 250 if show is not None else n_ticks
+    while rec.n < n_ticks and not loop.summary.stopped and not plant.stopped:
+        loop.run(max_ticks=min(n_ticks, loop.summary.ticks + chunk))
+        if show is not None:
+            show(rec.n * DT, total)
     wall = time.perf_counter() - wall0
     if show is not None:
-        show(rec.n * DT, total)
         sys.stderr.write("\n")
     trace = rec.arrays(plant.pi_true, cfg.gamma)
     m = metrics_mod.compute(
@@ -142,11 +99,12 @@ def run_experiment(
         controller=controller,
         a=float(cfg.a[0]),
         adapt_links=np.flatnonzero(cfg.adapt_mask),
-        limit_exceeded=plant.limit_exceeded,
-        stopped=plant.stopped,
+        limit_exceeded=plant.limit_exceeded or loop.summary.limit_exceeded,
+        stopped=plant.stopped or loop.summary.stopped,
         nominal=ctrl.nominal,
     )
-    m["violation"] = plant.violation
+    m["violation"] = plant.violation or (loop.summary.reason if loop.summary.stopped else None)
+    m["safety"] = loop.summary.safety
     m["ideal"] = bool(ideal)
     m["seed"] = int(seed)
     m["wall_s"] = wall

@@ -1,0 +1,210 @@
+"""The control loop: read -> step -> guard -> write, once per robot state.
+
+The controller's time is the robot's time since the session entered CMD (the trajectory starts
+when commanding starts). The robot side is the clock master (the KUKA box sends first; the simulator likewise): the loop
+answers each state as soon as it arrives. A state that does not arrive within the watchdog period
+is a counted fault; after ``watchdog_limit`` consecutive faults the loop ends with
+``WatchdogTimeout``. While the robot is not commanding (MON, OFF) the loop sends HOLD commands and
+keeps the controller reset, so that entering CMD starts from a clean state without a torque jump.
+A controller torque above the robot's limits either stops the session (``on_limit="stop"``: a
+HOLD command, as the KUKA box does on a limit) or is clamped by the safety chain (``"clamp"``).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from daemon.control.controller import AdaptiveController
+from daemon.endpoint import Endpoint
+from daemon.errors import WatchdogTimeout
+from daemon.lifecycle import FlightRecorder
+from daemon.safety import SafetyChain
+from daemon.timing import TickStats
+from daemon.trace import TraceRecorder
+from protocol.messages import CommandMode, JointState, SessionState, TorqueCommand
+from protocol.robot import N_JOINTS, limits
+
+ON_LIMIT = ("stop", "clamp")
+
+
+@dataclass
+class LoopSummary:
+    """How a loop run ended, and its per-tick statistics."""
+
+    ticks: int = 0
+    commanded: int = 0
+    held: int = 0
+    watchdog_faults: int = 0
+    stale: int = 0
+    limit_exceeded: bool = False
+    stopped: bool = False
+    reason: str = ""
+    safety: dict[str, int] = field(default_factory=dict)
+    endpoint: dict[str, int] = field(default_factory=dict)
+    timing: dict[str, Any] = field(default_factory=dict)
+    telemetry_dropped: int = 0
+
+
+class ControlLoop:
+    """Owns the loop. endpoint: the robot; controller: an AdaptiveController; safety: the chain
+    (default: ``SafetyChain(limits())``); watchdog_s: state timeout [s]; trace: optional
+    recorder; telemetry: optional object with ``push(record)``; on_limit: "stop" or "clamp"."""
+
+    def __init__(
+        self,
+        endpoint: Endpoint,
+        controller: AdaptiveController,
+        safety: SafetyChain | None = None,
+        *,
+        watchdog_s: float = 0.05,
+        watchdog_limit: int = 100,
+        trace: TraceRecorder | None = None,
+        telemetry: Any = None,
+        on_limit: str = "stop",
+        flight_records: int = 200,
+        clock: Callable[[], int] = time.perf_counter_ns,
+    ) -> None:
+        if on_limit not in ON_LIMIT:
+            raise ValueError(f"on_limit: must be one of {ON_LIMIT}, got {on_limit!r}")
+        self.endpoint = endpoint
+        self.controller = controller
+        self.safety = safety if safety is not None else SafetyChain(limits())
+        self.watchdog_s = watchdog_s
+        self.watchdog_limit = watchdog_limit
+        self.trace = trace
+        self.telemetry = telemetry
+        self.on_limit = on_limit
+        self.flight = FlightRecorder(flight_records)
+        self.clock = clock
+        self.stats = TickStats()
+        self.summary = LoopSummary()
+        self._tau_max = np.asarray(limits().tau_max)
+        self._seq = 0
+        self._last_state_seq: int | None = None
+        self._active = False
+        self._t0_ns = 0
+        self._applied = np.zeros(N_JOINTS)
+        self._zero = np.zeros(N_JOINTS)
+
+    # --- one tick --------------------------------------------------------------------------
+
+    def _hold(self, state: JointState | None) -> TorqueCommand:
+        cmd = TorqueCommand(
+            seq=self._seq, state_seq=-1 if state is None else state.seq, tau=self._zero,
+            mode=CommandMode.HOLD,
+        )
+        self._seq += 1
+        return cmd
+
+    def _is_stale(self, state: JointState) -> bool:
+        """A state whose 16-bit sequence is not ahead of the last one (duplicate, reordered)."""
+        last = self._last_state_seq
+        if last is None:
+            return False
+        ahead = (state.seq - last) & 0xFFFF
+        return ahead == 0 or ahead > 0x8000
+
+    def tick(self, state: JointState) -> TorqueCommand:
+        """Answer one state (the loop's body; also usable directly in lockstep tests)."""
+        s = self.summary
+        t0 = self.clock()
+        if self._is_stale(state):
+            s.stale += 1
+            return self._hold(state)
+        self._last_state_seq = state.seq
+        if state.state != SessionState.CMD or s.stopped:
+            if self._active:
+                self._active = False
+            s.held += 1
+            cmd = self._hold(state)
+            self.flight.record(state, cmd)
+            return cmd
+        if not self._active:  # entering CMD: clean controller state, ramp from zero
+            self.controller.reset()
+            self.safety.reset()
+            self._applied[:] = 0.0
+            self._t0_ns = state.t_ns
+            self._active = True
+        ctrl = self.controller
+        t = (state.t_ns - self._t0_ns) * 1e-9  # controller time: since commanding started
+        tau = ctrl.step(t, state.q, state.dq, self._applied)
+        if self.trace is not None:
+            self.trace.record(t, state.q, state.dq, ctrl.diag, state.tau_ext)
+        over = not np.all(np.abs(tau) <= self._tau_max)  # also True for NaN
+        if over:
+            s.limit_exceeded = True
+            if self.on_limit == "stop":
+                s.stopped = True
+                s.reason = "controller torque above the robot's limits: stopped (hold)"
+                cmd = self._hold(state)
+                self.flight.record(state, cmd)
+                return cmd
+        safe = self.safety.apply(tau, state.q, state.dq)
+        self._applied[:] = safe
+        cmd = TorqueCommand(seq=self._seq, state_seq=state.seq, tau=safe, mode=CommandMode.TORQUE)
+        self._seq += 1
+        s.commanded += 1
+        self.flight.record(state, cmd)
+        compute_ns = self.clock() - t0
+        self.stats.record(compute_ns, 0, 0)
+        if self.telemetry is not None:
+            self._push_telemetry(state, compute_ns)
+        return cmd
+
+    def _push_telemetry(self, state: JointState, compute_ns: int) -> None:
+        d = self.controller.diag
+        self.telemetry.push({
+            "t": state.t, "q": state.q, "dq": state.dq, "q_d": d.q_d, "dq_d": d.dq_d, "s": d.s,
+            "tau": d.tau, "E": d.E, "E_star": d.E_star, "sigma": d.sigma, "y_tilde": d.y_tilde,
+            "psi": d.psi, "psi_star": d.psi_star, "dDM": d.dDM, "pi_hat": d.pi_hat,
+            "compute_us": compute_ns * 1e-3, "rtt_us": 0.0, "late": 0,
+            "missed": self.summary.watchdog_faults, "safety_flags": self.safety.last_flags,
+            "session_state": int(state.state), "quality": int(state.quality),
+        })
+
+    # --- the loop --------------------------------------------------------------------------
+
+    def run(self, max_ticks: int | None = None, until: Callable[[], bool] | None = None,
+            stop_when_stopped: bool = True) -> LoopSummary:
+        """Serve states until max_ticks commands, ``until()`` is true, or the session stopped."""
+        s = self.summary
+        faults_in_row = 0
+        try:
+            while max_ticks is None or s.ticks < max_ticks:
+                if until is not None and until():
+                    s.reason = s.reason or "asked to stop"
+                    break
+                state = self.endpoint.read(self.watchdog_s)
+                if state is None:
+                    s.watchdog_faults += 1
+                    faults_in_row += 1
+                    self._active = False  # no fresh state: re-enter CMD from a clean state
+                    if faults_in_row >= self.watchdog_limit:
+                        raise WatchdogTimeout(
+                            f"no state for {faults_in_row * self.watchdog_s:.3f} s",
+                            self.flight.records(),
+                        )
+                    continue
+                faults_in_row = 0
+                cmd = self.tick(state)
+                self.endpoint.write(cmd)
+                s.ticks += 1
+                if s.stopped and stop_when_stopped:
+                    break
+        finally:
+            s.safety = {
+                "nonfinite": self.safety.counters.nonfinite,
+                "clamped": self.safety.counters.clamped,
+                "rate_limited": self.safety.counters.rate_limited,
+                "envelope": self.safety.counters.envelope,
+            }
+            s.endpoint = dict(self.endpoint.stats)
+            s.timing = self.stats.summary()
+            if self.telemetry is not None:
+                s.telemetry_dropped = int(getattr(self.telemetry, "dropped", 0))
+        return s
