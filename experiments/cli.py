@@ -83,8 +83,10 @@ COMMANDS: dict[str, tuple[str, tuple[Callable, Callable] | None]] = {
     "run": ("run an experiment headless and write trace.npz and metrics.json", (_run_args, _run)),
     "tune": ("eAVA tuning (eqs. 20-21): sigma_bar, K_sigma^h, a", (_tune_args, _tune)),
     "report": ("figures and a metrics table from run directories", None),
+    "sim": ("the MuJoCo robot server (Zenoh or FRI 1.x front-end)", None),
+    "daemon": ("the control daemon on an endpoint (zenoh://, fri://)", None),
 }
-MODULES = {"report": "dashboards.report"}
+MODULES = {"report": "dashboards.report", "sim": "sim_server.main", "daemon": "daemon.main"}
 
 
 def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:

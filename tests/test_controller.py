@@ -1,0 +1,100 @@
+"""The control law (eq. 13) and the four controllers, called with synthetic states."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from daemon.control.config import ControllerConfig
+from daemon.control.controller import AdaptiveController
+from daemon.control.trajectory import Trajectory
+from daemon.errors import ConfigError
+
+Q0 = np.array([0.0, 0.9, 0.0, -1.2, 0.0, 1.04, 0.0])
+BASE = {"K": 10, "K_g": 1, "K_sigma_low": 5, "gamma": 0.3, "kappa": 0.05, "adapt_links": [7]}
+
+
+def _ctrl(kind: str, **over) -> AdaptiveController:
+    return AdaptiveController(ControllerConfig.from_dict({**BASE, **over}, kind),
+                              Trajectory.regulation(Q0))
+
+
+@pytest.mark.parametrize("kind", ["ca", "ava", "ca-ava", "ca-eava"])
+def test_at_rest_on_target_the_torque_is_gravity(kind: str, nominal) -> None:
+    c = _ctrl(kind)
+    tau = c.step(0.0, Q0, np.zeros(7))
+    g = pin.computeGeneralizedGravity(nominal.model, nominal.model.createData(), Q0)
+    np.testing.assert_allclose(tau, g, atol=1e-9)
+
+
+def test_control_law_matches_independent_dynamics(nominal, rng) -> None:
+    """tau = M q''_r + C(q, q') q'_r + g - K M s with Pinocchio's CRBA, Coriolis matrix, gravity."""
+    c = _ctrl("ca")  # constant gains: q'_r = -K q~, q''_r = -K q~'
+    q = Q0 + rng.uniform(-0.1, 0.1, 7)
+    dq = rng.uniform(-0.5, 0.5, 7)
+    tau = c.step(0.0, q, dq)
+    m, d = nominal.model, nominal.model.createData()
+    M = pin.crba(m, d, q)
+    M = np.triu(M) + np.triu(M, 1).T
+    C = pin.computeCoriolisMatrix(m, d, q, dq)
+    g = pin.computeGeneralizedGravity(m, d, q)
+    dq_r, ddq_r = -10 * (q - Q0), -10 * dq
+    s = dq - dq_r
+    np.testing.assert_allclose(tau, M @ ddq_r + C @ dq_r + g - 10 * M @ s, atol=1e-9)
+    np.testing.assert_allclose(c.diag.s, s)
+
+
+def test_ava_does_not_adapt_and_ca_does() -> None:
+    ava, ca = _ctrl("ava"), _ctrl("ca")
+    q, dq = Q0 + 0.1, np.full(7, 0.2)
+    for k in range(20):
+        ava.step(k * 1e-3, q, dq)
+        ca.step(k * 1e-3, q, dq)
+    np.testing.assert_array_equal(ava.pi_hat, ava.pi0)
+    assert np.abs(ca.pi_hat - ca.pi0).max() > 0
+    np.testing.assert_array_equal(ca.pi_hat[:60], ca.pi0[:60])  # only link 7 adapts
+
+
+def test_blending_weights_by_kind() -> None:
+    q, dq = Q0 + 0.3, np.zeros(7)
+    ca, eava = _ctrl("ca"), _ctrl("ca-eava")
+    ca.step(0.0, q, dq)
+    eava.step(0.0, q, dq)
+    np.testing.assert_array_equal(ca.diag.E_star, 1.0)
+    assert np.all(eava.diag.E_star < 0.01)  # |q~| = 0.3 >> sigma_bar
+    assert eava.cfg.a[0] == pytest.approx(0.2148, abs=1e-4)
+    assert _ctrl("ca-ava").cfg.a[0] == 0.0
+
+
+def test_reset_restores_the_initial_estimate_and_states() -> None:
+    c = _ctrl("ca-eava")
+    for k in range(50):
+        c.step(k * 1e-3, Q0 + 0.2, np.full(7, 0.1))
+    c.reset()
+    np.testing.assert_array_equal(c.pi_hat, c.pi0)
+    np.testing.assert_array_equal(c.blending.sigma, c.cfg.sigma0)
+    assert c.blending.psi_star == 0.0
+
+
+def test_initial_mass_scale_halves_every_link(nominal) -> None:
+    c = _ctrl("ca", initial_mass_scale=0.5)
+    np.testing.assert_allclose(c.pi0, 0.5 * nominal.pi_nominal)
+
+
+@pytest.mark.parametrize(
+    "over,field",
+    [({"K": -1}, "controller.K"), ({"gamma": "x"}, "controller.gamma"),
+     ({"nu": 1.5}, "controller.nu"), ({"adapt_links": [8]}, "controller.adapt_links"),
+     ({"bogus": 1}, "controller.bogus"), ({"nu_star": 0.1}, "controller.nu_star"),
+     ({"v_g": {"type": "saturated", "K_g_bar": 5}}, "controller.v_g.K_g_bar")],
+)
+def test_bad_config_names_the_field(over, field) -> None:
+    with pytest.raises(ConfigError) as e:
+        ControllerConfig.from_dict({**BASE, **over}, "ca-eava")
+    assert e.value.field == field
+
+
+def test_unknown_controller_kind_is_refused() -> None:
+    with pytest.raises(ConfigError, match="controller"):
+        ControllerConfig.from_dict(BASE, "pid")
