@@ -1,7 +1,8 @@
 """The control loop: read -> step -> guard -> write, once per robot state.
 
 The controller's time is the robot's time since the session entered CMD (the trajectory starts
-when commanding starts). The robot side is the clock master (the KUKA box sends first; the simulator likewise): the loop
+when commanding starts). The robot side is the clock master (the KUKA box sends first; the
+simulator likewise): the loop
 answers each state as soon as it arrives. A state that does not arrive within the watchdog period
 is a counted fault; after ``watchdog_limit`` consecutive faults the loop ends with
 ``WatchdogTimeout``. While the robot is not commanding (MON, OFF) the loop sends HOLD commands and

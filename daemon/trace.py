@@ -48,7 +48,9 @@ class TraceRecorder:
         self.pi_hat[k] = d.pi_hat
         self.n = k + 1
 
-    def arrays(self, pi_true: np.ndarray | None = None, gamma: float = 0.0) -> dict[str, np.ndarray]:
+    def arrays(
+        self, pi_true: np.ndarray | None = None, gamma: float = 0.0
+    ) -> dict[str, np.ndarray]:
         """The trace dict; pi_true (70,) and gamma are the run's constants."""
         n = self.n
         out: dict[str, np.ndarray] = {"t": self.t[:n].copy()}

@@ -24,6 +24,8 @@ def _run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, metavar="N")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output directory (default runs/EXP-CONTROLLER)")
+    p.add_argument("--rerun", default="off", metavar="{off,spawn,connect:URL,save:FILE.rrd}",
+                   help="stream the controller's diagnostics to Rerun (default off)")
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -33,7 +35,7 @@ def _run(args: argparse.Namespace) -> int:
     exp = load(args.experiment)
     out = args.out or Path("runs") / f"{exp.name}-{args.controller}"
     r = run_experiment(exp, args.controller, a=args.a, ideal=args.ideal, duration=args.duration,
-                       seed=args.seed, out=out, progress=True)
+                       seed=args.seed, out=out, progress=True, rerun=args.rerun)
     m = r.metrics
     if sys.stdout.isatty():
         print(f"{exp.name} {args.controller}: final |q~| {m['final_q_err']:.4f} rad, "
@@ -85,8 +87,11 @@ COMMANDS: dict[str, tuple[str, tuple[Callable, Callable] | None]] = {
     "report": ("figures and a metrics table from run directories", None),
     "sim": ("the MuJoCo robot server (Zenoh or FRI 1.x front-end)", None),
     "daemon": ("the control daemon on an endpoint (zenoh://, fri://)", None),
+    "bench": ("timing figures measured on this machine (controller step, loops, telemetry)",
+              None),
 }
-MODULES = {"report": "dashboards.report", "sim": "sim_server.main", "daemon": "daemon.main"}
+MODULES = {"report": "dashboards.report", "sim": "sim_server.main", "daemon": "daemon.main",
+           "bench": "experiments.bench"}
 
 
 def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:

@@ -75,7 +75,8 @@ def load(name_or_path: str | Path) -> Experiment:
         p = CONFIG_DIR / f"{name_or_path}.json"
     if not p.is_file():
         raise ConfigError(
-            "experiment", f"{name_or_path!r} is neither a built-in ({', '.join(BUILTIN)}) nor a file"
+            "experiment",
+            f"{name_or_path!r} is neither a built-in ({', '.join(BUILTIN)}) nor a file",
         )
     try:
         d = json.loads(p.read_text())

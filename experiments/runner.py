@@ -70,6 +70,7 @@ def run_experiment(
     seed: int = 0,
     out: Path | None = None,
     progress: bool = True,
+    rerun: str = "off",
 ) -> RunResult:
     """Run ``exp`` with ``controller`` in process; write trace.npz and metrics.json to ``out``."""
     cfg = exp.controller_config(controller, a)
@@ -81,7 +82,15 @@ def run_experiment(
     plant = Plant(plant_cfg, seed=seed, q0=q_init)
     ctrl = AdaptiveController(cfg, traj)
     rec = TraceRecorder(n_ticks)
-    loop = ControlLoop(InprocEndpoint(plant), ctrl, experiment_safety(), trace=rec)
+    telemetry = None
+    if rerun != "off":
+        from daemon.telemetry import Telemetry
+        from dashboards.blueprint import default_blueprint
+
+        telemetry = Telemetry(rerun, app_id=f"eava-{exp.name}-{controller}",
+                              blueprint=default_blueprint())
+    loop = ControlLoop(InprocEndpoint(plant), ctrl, experiment_safety(), trace=rec,
+                       telemetry=telemetry)
     show = _progress(sys.stderr) if progress else None
     wall0 = time.perf_counter()
     chunk = 250 if show is not None else n_ticks
@@ -90,6 +99,8 @@ def run_experiment(
         if show is not None:
             show(rec.n * DT, total)
     wall = time.perf_counter() - wall0
+    if telemetry is not None:
+        telemetry.close()
     if show is not None:
         sys.stderr.write("\n")
     trace = rec.arrays(plant.pi_true, cfg.gamma)
@@ -105,6 +116,8 @@ def run_experiment(
     )
     m["violation"] = plant.violation or (loop.summary.reason if loop.summary.stopped else None)
     m["safety"] = loop.summary.safety
+    if telemetry is not None:
+        m["telemetry"] = {"pushed": telemetry.pushed, "dropped": telemetry.dropped}
     m["ideal"] = bool(ideal)
     m["seed"] = int(seed)
     m["wall_s"] = wall

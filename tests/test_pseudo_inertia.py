@@ -17,7 +17,8 @@ from daemon.control.pseudo_inertia import (
 )
 
 finite = st.floats(-1e3, 1e3, allow_nan=False)
-PERM = [3, 0, 1, 2]  # Pinocchio's layout [[Sigma, h], [h^T, m]] -> the paper's [[m, h^T], [h, Sigma]]
+# Pinocchio's layout [[Sigma, h], [h^T, m]] -> the paper's [[m, h^T], [h, Sigma]]
+PERM = [3, 0, 1, 2]
 
 
 def test_phi_matches_pinocchio_pseudo_inertia(nominal) -> None:

@@ -32,7 +32,8 @@ class GlobalAction:
         if self.tau_bar is None or self.K_g_bar is None:
             return -self.K_g * q_tilde, -self.K_g
         th = np.tanh(self.K_g * q_tilde / self.tau_bar)
-        return -self.tau_bar * th - self.K_g_bar * q_tilde, -self.K_g * (1.0 - th * th) - self.K_g_bar
+        slope = -self.K_g * (1.0 - th * th) - self.K_g_bar
+        return -self.tau_bar * th - self.K_g_bar * q_tilde, slope
 
 
 def uncertainty(y_tilde: np.ndarray, y: np.ndarray, Q: np.ndarray, y_bar: float) -> float:  # noqa: N803

@@ -26,7 +26,8 @@ def _vec(d: dict[str, Any], key: str, prefix: str, default: Any, *, positive: bo
     try:
         a = np.broadcast_to(np.asarray(raw, dtype=float), (N_JOINTS,)).copy()
     except (TypeError, ValueError):
-        raise ConfigError(name, f"expected a number or a list of {N_JOINTS} numbers, got {raw!r}")
+        msg = f"expected a number or a list of {N_JOINTS} numbers, got {raw!r}"
+        raise ConfigError(name, msg) from None
     if not np.all(np.isfinite(a)):
         raise ConfigError(name, "must be finite")
     if positive and not np.all(a > 0):
@@ -104,9 +105,11 @@ class ControllerConfig:
     def from_dict(
         d: dict[str, Any], kind: str, a_override: float | None = None, prefix: str = "controller"
     ) -> ControllerConfig:
-        """Validate ``d`` for controller ``kind``; ``a_override`` replaces the tuned a_i (eq. 21)."""
+        """Validate ``d`` for controller ``kind``; ``a_override`` replaces the tuned a_i
+        (eq. 21)."""
         if kind not in CONTROLLERS:
-            raise ConfigError("controller", f"must be one of {', '.join(CONTROLLERS)}, got {kind!r}")
+            known = ", ".join(CONTROLLERS)
+            raise ConfigError("controller", f"must be one of {known}, got {kind!r}")
         if not isinstance(d, dict):
             raise ConfigError(prefix, f"expected a mapping, got {type(d).__name__}")
         unknown = sorted(set(d) - _KEYS)

@@ -8,8 +8,8 @@ gives Pi_i <- F_i exp(2 X_i) F_i^T = Pi^1/2 exp(-gamma dt Pi^1/2 L Pi^1/2) Pi^1/
 for every factor). It is first-order exact and positive definite for any step size: F stays
 nonsingular because the exponential of a symmetric matrix is SPD. Typical steps are tiny
 (|X| ~ 1e-5), so exp(X) is a short Taylor series whose order is chosen from |X| for a truncation
-error below 1e-17; a step with |X| > 0.25 takes the exact eigendecomposition path, whose eigenvalues are clipped
-to +-MAX_LOG_STEP so that F stays finite and nonsingular in floating point.
+error below 1e-17; a step with |X| > 0.25 takes the exact eigendecomposition path, whose
+eigenvalues are clipped to +-MAX_LOG_STEP so that F stays finite and nonsingular in floating point.
 
 The per-tick update D_M(pi(t_{k-1}), pi(t_k)) of eq. 5 follows from the same step without
 inverses: D_M = tr(2X) + tr(exp(-2X)) - 4 = sum_{j>=2} (-2)^j tr(X^j) / j!.

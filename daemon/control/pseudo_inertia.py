@@ -105,6 +105,7 @@ def pseudo_distance(pi_a: np.ndarray, pi_b: np.ndarray) -> np.ndarray:
 
 
 def min_eigenvalue(pi: np.ndarray) -> float:
-    """Smallest eigenvalue over all links' pseudo-inertia matrices; > 0 iff physically consistent."""
+    """Smallest eigenvalue over the links' pseudo-inertia matrices; > 0 iff physically
+    consistent."""
     pi = np.asarray(pi, dtype=float).reshape(-1, 10)
     return float(np.linalg.eigvalsh(pseudo_inertia(pi)).min())

@@ -46,7 +46,9 @@ class Task:
         lim = limits()
         if np.any(q0 <= lim.q_min) or np.any(q0 >= lim.q_max):
             raise ConfigError(f"{prefix}.q0", "outside the joint range")
-        err = _joint_list(d, "initial_error", prefix) if "initial_error" in d else np.zeros(N_JOINTS)
+        err = np.zeros(N_JOINTS)
+        if "initial_error" in d:
+            err = _joint_list(d, "initial_error", prefix)
         tr = d.get("trajectory", {"type": "regulation"})
         if not isinstance(tr, dict):
             raise ConfigError(f"{prefix}.trajectory", "expected a mapping")

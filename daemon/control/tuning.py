@@ -15,7 +15,8 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class Tuning:
-    """Result of eqs. 20-21: sigma_bar [rad], K_sigma^h [1/s] (None without K_sigma^l), a [rad^2]."""
+    """Result of eqs. 20-21: sigma_bar [rad], K_sigma^h [1/s] (None without K_sigma^l),
+    a [rad^2]."""
 
     sigma_bar: float
     k_sigma_high: float | None

@@ -1,0 +1,185 @@
+"""``eava bench``: timing figures measured on this machine, printed (never asserted in tests).
+
+- step_us.<controller>: controller step p50/p99/p99.9 [us], timed inside a closed loop with the
+  MuJoCo plant (experiment 1), plus step_floor_ratio: step p50 over the p50 of the same
+  Pinocchio calls made back to back with no Python around them (4 regressors, CRBA, and the
+  inertia update of the adapted links);
+- lockstep_speed.inproc: simulated seconds per wall second of a whole in-process experiment;
+- telemetry_us_per_tick: cost of Telemetry.push per tick, off and saving a recording;
+- machine: cores, CPU model, Python and package versions.
+Transport figures (lockstep_speed.zenoh/fri, realtime.*) are added by the transport benchmarks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import os
+import platform
+import sys
+import time
+from importlib import metadata
+from typing import Any
+
+import numpy as np
+
+CONTROLLERS = ("ca", "ava", "ca-ava", "ca-eava")
+
+
+def _pct(x: np.ndarray) -> dict[str, float]:
+    return {
+        "p50": float(np.percentile(x, 50)),
+        "p99": float(np.percentile(x, 99)),
+        "p999": float(np.percentile(x, 99.9)),
+        "max": float(x.max()),
+    }
+
+
+def step_times(controller: str, ticks: int) -> np.ndarray:
+    """Per-tick controller step times [us] in the exp1 closed loop."""
+    from daemon.control.controller import AdaptiveController
+    from experiments.config import load
+    from sim_server.plant import Plant
+
+    exp = load("exp1")
+    cfg = exp.controller_config(controller)
+    traj = exp.task.trajectory
+    plant = Plant(exp.plant, q0=traj(0.0)[0] + exp.task.initial_error)
+    ctrl = AdaptiveController(cfg, traj)
+    tau_max = plant.limits.tau_max
+    out = np.empty(ticks)
+    applied = np.zeros(7)
+    clock = time.perf_counter_ns
+    for k in range(ticks):
+        q, dq, _, _ = plant.measure()
+        t0 = clock()
+        tau = ctrl.step(k * 1e-3, q, dq, applied)
+        out[k] = (clock() - t0) * 1e-3
+        applied = np.clip(tau, -tau_max, tau_max)
+        plant.step(applied)
+    return out
+
+
+def floor_times(ticks: int, adapted_links: int = 1) -> np.ndarray:
+    """The Pinocchio calls of one step back to back [us per tick]."""
+    import pinocchio as pin
+
+    from daemon.control.model import NominalModel
+
+    nom = NominalModel()
+    m, d = nom.model, nom.data
+    rng = np.random.default_rng(0)
+    q, v, a = rng.normal(size=7), rng.normal(size=7), rng.normal(size=7)
+    z = np.zeros(7)
+    inertia = [pin.Inertia.FromDynamicParameters(nom.pi_nominal[60:70])] * adapted_links
+    reg, crba = pin.computeJointTorqueRegressor, pin.crba
+    out = np.empty(ticks)
+    clock = time.perf_counter_ns
+    for k in range(ticks):
+        t0 = clock()
+        reg(m, d, q, z, a)
+        reg(m, d, q, v + a, z)
+        reg(m, d, q, v - a, z)
+        reg(m, d, q, v, a)
+        for i, inn in enumerate(inertia):
+            m.inertias[7 - i] = inn
+        crba(m, d, q)
+        out[k] = (clock() - t0) * 1e-3
+    return out
+
+
+def lockstep_inproc(seconds: float = 4.0) -> float:
+    """Simulated seconds per wall second of exp1 CA+eAVA in process."""
+    from experiments.config import load
+    from experiments.runner import run_experiment
+
+    r = run_experiment(load("exp1"), "ca-eava", duration=seconds, progress=False)
+    return seconds / r.wall_s
+
+
+def telemetry_cost() -> dict[str, Any]:
+    from daemon.telemetry import bench_push
+
+    return {"off": bench_push("off", n=2000), "save": bench_push("save", n=2000)}
+
+
+def machine() -> dict[str, Any]:
+    cpu = platform.processor()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")),
+                       cpu)
+    except OSError:
+        pass
+    pkgs = {}
+    for name in ("numpy", "pin", "mujoco", "eclipse-zenoh", "rerun-sdk", "msgpack"):
+        try:
+            pkgs[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            pkgs[name] = None
+    return {"cores": os.cpu_count(), "cpu": cpu, "python": platform.python_version(),
+            "platform": platform.platform(), "packages": pkgs}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--ticks", type=int, default=5000, help="ticks per controller timing")
+    p.add_argument("--quick", action="store_true", help="fewer ticks, no transport runs")
+
+
+def run(ticks: int, quick: bool = False) -> dict[str, Any]:
+    res: dict[str, Any] = {"step_us": {}, "step_floor_ratio": {}}
+    gc_was = gc.isenabled()
+    gc.collect()
+    gc.freeze()  # the loop's gc policy: startup objects frozen, collections stay on
+    floor = floor_times(ticks)
+    res["floor_us"] = _pct(floor)
+    for c in CONTROLLERS:
+        x = step_times(c, ticks)
+        res["step_us"][c] = _pct(x)
+        res["step_floor_ratio"][c] = res["step_us"][c]["p50"] / res["floor_us"]["p50"]
+    res["lockstep_speed"] = {"inproc": lockstep_inproc(2.0 if quick else 4.0)}
+    if not quick:
+        try:
+            from experiments import transport_bench
+
+            res.update(transport_bench.run(res))
+        except ImportError:
+            pass
+    tel = telemetry_cost()
+    res["telemetry"] = tel
+    res["telemetry_us_per_tick"] = {"off": tel["off"]["mean_us"], "save": tel["save"]["mean_us"]}
+    res["machine"] = machine()
+    if not gc_was:
+        gc.disable()
+    return res
+
+
+def main(args: argparse.Namespace) -> int:
+    res = run(args.ticks, args.quick)
+    if args.json:
+        print(json.dumps(res, indent=2))
+        return 0
+    print(f"machine: {res['machine']['cores']} cores, {res['machine']['cpu']}, "
+          f"Python {res['machine']['python']}")
+    print(f"{'controller':10s} {'p50 us':>8s} {'p99 us':>8s} {'p99.9 us':>9s} {'max us':>8s}"
+          f" {'x floor':>8s}")
+    for c, v in res["step_us"].items():
+        print(f"{c:10s} {v['p50']:8.1f} {v['p99']:8.1f} {v['p999']:9.1f} {v['max']:8.1f}"
+              f" {res['step_floor_ratio'][c]:8.2f}")
+    f = res["floor_us"]
+    print(f"{'floor':10s} {f['p50']:8.1f} {f['p99']:8.1f} {f['p999']:9.1f} {f['max']:8.1f}")
+    for k, v in res["lockstep_speed"].items():
+        print(f"lockstep {k}: {v:.2f} x real time")
+    for k, v in res.get("realtime", {}).items():
+        print(f"realtime {k}: {json.dumps(v)}")
+    t = res["telemetry_us_per_tick"]
+    print(f"telemetry push: {t['off']:.2f} us (off), {t['save']:.2f} us (save)")
+    return 0
+
+
+if __name__ == "__main__":
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    sys.exit(main(p.parse_args()))
