@@ -98,3 +98,35 @@ def test_bad_config_names_the_field(over, field) -> None:
 def test_unknown_controller_kind_is_refused() -> None:
     with pytest.raises(ConfigError, match="controller"):
         ControllerConfig.from_dict(BASE, "pid")
+
+
+def test_per_joint_gains_use_symmetric_h(nominal, rng) -> None:
+    """With non-uniform K, H = K^1/2 M_hat K^1/2 (symmetric positive definite)."""
+    K = np.array([10.0, 12, 8, 10, 5, 4, 3])
+    c = _ctrl("ca", K=K.tolist())
+    q = Q0 + rng.uniform(-0.1, 0.1, 7)
+    dq = rng.uniform(-0.5, 0.5, 7)
+    tau = c.step(0.0, q, dq)
+    m, d = nominal.model, nominal.model.createData()
+    M = pin.crba(m, d, q)
+    M = np.triu(M) + np.triu(M, 1).T
+    C = pin.computeCoriolisMatrix(m, d, q, dq)
+    g = pin.computeGeneralizedGravity(m, d, q)
+    dq_r, ddq_r = -K * (q - Q0), -K * dq
+    s = dq - dq_r
+    ks = np.sqrt(K)
+    np.testing.assert_allclose(tau, M @ ddq_r + C @ dq_r + g - ks * (M @ (ks * s)), atol=1e-9)
+
+
+def test_adaptation_drive_equals_slotine_li_regressor_transpose(nominal, rng) -> None:
+    """The folded feedback path's Y_r^T s equals the explicit regressor's."""
+    from daemon.control.regressors import Regressors
+
+    reg = Regressors(nominal)
+    q, dq, dq_r, ddq_r, s = (rng.normal(size=7) for _ in range(5))
+    y_h, yr_s = reg.slotine_li_with_feedback(q, dq, dq_r, ddq_r, s, 10.0)
+    y_r = reg.slotine_li(q, dq, dq_r, ddq_r)
+    np.testing.assert_allclose(yr_s, y_r.T @ s, atol=1e-9)
+    M = nominal.mass_matrix(q)
+    np.testing.assert_allclose(y_h @ nominal.pi_nominal,
+                               y_r @ nominal.pi_nominal - 10.0 * M @ s, atol=1e-9)

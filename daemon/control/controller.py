@@ -123,20 +123,22 @@ class AdaptiveController:
         q_tilde = q - q_d
         dq_r, ddq_r = self.blending.reference(q_tilde, dq - dq_d, dq_d, ddq_d, psi)
         s = dq - dq_r
-        y_r = self.regressors.slotine_li(q, dq, dq_r, ddq_r)
-        if self.adaptation.active:
-            self.nominal.set_parameters(pi_hat, self.adaptation.links)
-        m_hat = self.nominal.mass_matrix(q)
-        tau = y_r @ pi_hat  # (13)
-        if self._k_uniform is not None:
-            tau -= self._k_uniform * (m_hat @ s)  # H = K M_hat
-        else:
-            ks = self._k_sqrt
-            tau -= ks * (m_hat @ (ks * s))  # H = K^1/2 M_hat K^1/2
         d = self.diag
         d.pi_hat = pi_hat.copy()
+        k = self._k_uniform
+        if k is not None:  # (13) with H = k M_hat, folded into one regressor (no M_hat needed)
+            y_h, yr_s = self.regressors.slotine_li_with_feedback(q, dq, dq_r, ddq_r, s, k)
+            tau = y_h @ pi_hat
+        else:  # H = K^1/2 M_hat K^1/2
+            y_r = self.regressors.slotine_li(q, dq, dq_r, ddq_r)
+            if self.adaptation.active:
+                self.nominal.set_parameters(pi_hat, self.adaptation.links)
+            m_hat = self.nominal.mass_matrix(q)
+            ks = self._k_sqrt
+            tau = y_r @ pi_hat - ks * (m_hat @ (ks * s))
+            yr_s = y_r.T @ s
         if self.adaptation.active:
-            l = y_r.T @ s
+            l = yr_s
             l += cfg.kappa * (filt.W.T @ y_tilde)  # (15)
             d.dDM = self.adaptation.step(l)
         self.blending.advance(psi)

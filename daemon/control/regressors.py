@@ -44,6 +44,24 @@ class Regressors:
         return y
 
 
+    def slotine_li_with_feedback(
+        self, q: np.ndarray, dq: np.ndarray, dq_r: np.ndarray, ddq_r: np.ndarray,
+        s: np.ndarray, k: float,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """For H = k M (uniform gain): (Y_H, Y_r^T s) with Y_H pi = Y_r pi - k M s.
+
+        Y_H = Y(q, 0, ddq_r - k s) + 1/4 [c(dq + dq_r) - c(dq - dq_r)] since Y(q, 0, .) is affine
+        in the acceleration; and Y_r^T s = Y_H^T s + k Y_M(s)^T s with Y_M(s)^T s = 2 dT/dpi,
+        T = s^T M s / 2 (Pinocchio's kinetic-energy regressor). No M_hat is needed.
+        """
+        y = self.Y(q, _ZERO, ddq_r - k * s)
+        y += 0.25 * pin.computeJointTorqueRegressor(self._model, self._data, q, dq + dq_r, _ZERO)
+        y -= 0.25 * pin.computeJointTorqueRegressor(self._model, self._data, q, dq - dq_r, _ZERO)
+        yrs = y.T @ s
+        yrs += (2.0 * k) * pin.computeKineticEnergyRegressor(self._model, self._data, q, s)
+        return y, yrs
+
+
 class FilteredRegressor:
     """W and y: the dynamics Y pi = tau and the torque, both low-pass filtered (time constant T).
 
