@@ -1,0 +1,141 @@
+"""The control loop: whatever the controller computes, no torque above a limit leaves it; the
+session lifecycle (HOLD outside CMD, clean re-entry), stale states, the watchdog."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from daemon.control.controller import Diagnostics
+from daemon.errors import WatchdogTimeout
+from daemon.loop import ControlLoop
+from protocol.messages import CommandMode, JointState, SessionState, TorqueCommand
+from protocol.robot import limits
+
+TAU_MAX = np.asarray(limits().tau_max)
+Q0 = np.array([0.0, 0.9, 0.0, -1.2, 0.0, 1.04, 0.0])
+wild = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(-1e300, 1e300))
+
+
+class StubController:
+    """Returns whatever it is told to; counts resets."""
+
+    def __init__(self) -> None:
+        self.diag = Diagnostics()
+        self.out = np.zeros(7)
+        self.resets = 0
+        self.times: list[float] = []
+
+    def reset(self) -> None:
+        self.resets += 1
+
+    def step(self, t, q, dq, tau_applied=None):
+        self.times.append(t)
+        self.diag.tau = self.out
+        return self.out
+
+
+class ListEndpoint:
+    def __init__(self, states) -> None:
+        self.states = list(states)
+        self.sent: list[TorqueCommand] = []
+
+    def open(self) -> None: ...
+    def close(self) -> None: ...
+
+    def read(self, timeout_s):
+        return self.states.pop(0) if self.states else None
+
+    def write(self, cmd) -> None:
+        self.sent.append(cmd)
+
+    @property
+    def stats(self):
+        return {}
+
+
+def _state(seq: int, state=SessionState.CMD, q=Q0, dq=None) -> JointState:
+    return JointState(seq=seq, t_ns=seq * 1_000_000, q=q, dq=np.zeros(7) if dq is None else dq,
+                      state=state)
+
+
+@given(arrays(float, 7, elements=wild), arrays(float, 7, elements=st.floats(-3, 3)),
+       arrays(float, 7, elements=st.floats(-5, 5)))
+def test_no_torque_above_a_limit_ever_leaves_the_loop(tau, q, dq) -> None:
+    for on_limit in ("clamp", "stop"):
+        ctrl = StubController()
+        ctrl.out = tau
+        loop = ControlLoop(ListEndpoint([]), ctrl, on_limit=on_limit)
+        for k in range(3):
+            cmd = loop.tick(_state(k, q=q, dq=dq))
+            assert np.all(np.isfinite(cmd.tau))
+            assert np.all(np.abs(cmd.tau) <= TAU_MAX)
+            if cmd.mode == CommandMode.HOLD:
+                assert np.all(cmd.tau == 0)
+
+
+def test_stop_policy_holds_after_an_over_limit_request() -> None:
+    ctrl = StubController()
+    ctrl.out = TAU_MAX * 1.5
+    loop = ControlLoop(ListEndpoint([_state(k) for k in range(5)]), ctrl, on_limit="stop")
+    s = loop.run()
+    assert s.stopped and s.limit_exceeded and s.commanded == 0
+    assert loop.endpoint.sent[-1].mode == CommandMode.HOLD
+
+
+def test_clamp_policy_keeps_commanding_at_the_limit() -> None:
+    ctrl = StubController()
+    ctrl.out = TAU_MAX * 1.5
+    ep = ListEndpoint([_state(k) for k in range(300)])
+    loop = ControlLoop(ep, ctrl, on_limit="clamp")
+    loop.run(max_ticks=300)
+    assert loop.summary.limit_exceeded and not loop.summary.stopped
+    np.testing.assert_allclose(ep.sent[-1].tau, TAU_MAX)  # after the rate limiter's ramp
+    assert loop.summary.safety["clamped"] > 0
+
+
+def test_outside_cmd_the_loop_holds_and_reentry_resets_the_controller() -> None:
+    ctrl = StubController()
+    states = ([_state(k, SessionState.MON) for k in range(3)]
+              + [_state(k) for k in range(3, 6)]
+              + [_state(6, SessionState.MON)]
+              + [_state(k) for k in range(7, 9)])
+    ep = ListEndpoint(states)
+    ControlLoop(ep, ctrl).run(max_ticks=len(states))
+    modes = [c.mode for c in ep.sent]
+    assert modes[:3] == [CommandMode.HOLD] * 3 and modes[6] == CommandMode.HOLD
+    assert modes[3:6] == [CommandMode.TORQUE] * 3
+    assert ctrl.resets == 2
+    assert ctrl.times[0] == 0.0 and ctrl.times[3] == 0.0  # controller time restarts with CMD
+    assert ctrl.times[1] == pytest.approx(1e-3)
+
+
+def test_stale_and_duplicate_states_are_rejected() -> None:
+    ctrl = StubController()
+    ep = ListEndpoint([_state(5), _state(5), _state(4), _state(6)])
+    loop = ControlLoop(ep, ctrl)
+    loop.run(max_ticks=4)
+    assert loop.summary.stale == 2
+    assert len(ctrl.times) == 2
+
+
+def test_sequence_wraparound_is_not_stale() -> None:
+    ctrl = StubController()
+    ep = ListEndpoint([_state(65535), JointState(seq=0, t_ns=65536 * 1_000_000, q=Q0,
+                                                 dq=np.zeros(7))])
+    loop = ControlLoop(ep, ctrl)
+    loop.run(max_ticks=2)
+    assert loop.summary.stale == 0 and len(ctrl.times) == 2
+
+
+def test_watchdog_ends_the_loop_with_a_flight_record() -> None:
+    ctrl = StubController()
+    loop = ControlLoop(ListEndpoint([_state(0), _state(1)]), ctrl, watchdog_s=0.001,
+                       watchdog_limit=5)
+    with pytest.raises(WatchdogTimeout) as e:
+        loop.run()
+    assert len(e.value.flight_record) == 2
+    assert loop.summary.watchdog_faults == 5
