@@ -10,9 +10,12 @@ Delay and noise (dt = 1 ms): the difference lags by dt/2, the low-pass by (1 - a
 at low frequency, so the estimate lags the true velocity by ``delay_s`` = dt/2 + (1 - alpha)/alpha
 dt. White position noise of std sigma [rad] leaves a velocity noise of std
 ``noise_gain * sigma`` [rad/s], noise_gain = alpha sqrt(2 / (2 - alpha)) / dt (the raw difference
-alone: sqrt(2) / dt). The default cutoff of 50 Hz gives a 3.7 ms delay and a noise gain of 255 1/s
-(raw: 1414 1/s): with the LWR's ~1e-5 rad position noise, ~2.6e-3 rad/s. A higher cutoff trades
-noise for delay (100 Hz: 2.1 ms, 430 1/s; 20 Hz: 8.5 ms, 115 1/s).
+alone: sqrt(2) / dt). The default cutoff of 100 Hz (libfranka's default at 1 kHz too) gives a
+2.1 ms delay and a noise gain of 430 1/s (raw: 1414 1/s): with ~1e-5 rad position noise, about
+4e-3 rad/s. A lower cutoff trades delay for noise (50 Hz: 3.7 ms, 255 1/s; 20 Hz: 8.5 ms,
+115 1/s). In closed loop (exp2a, CA+eAVA, the plant's 1e-5 rad noise, float32 positions) the
+delay costs more than the noise: against the plant's own dq, tracking RMS grows by 0.4 % at
+100 Hz, 0.8 % at 50 Hz, 2.3 % at 20 Hz.
 
 The filter forgets its state on a sequence gap: the first sample after a gap of ``k`` periods
 (2 <= k <= max_gap) restarts it from the mean velocity over the gap; after a longer gap, on the
@@ -29,7 +32,7 @@ import numpy as np
 
 from protocol.robot import DT, N_JOINTS
 
-DEFAULT_CUTOFF_HZ = 50.0  # low-pass cutoff [Hz] (see the module docstring for the trade-off)
+DEFAULT_CUTOFF_HZ = 100.0  # low-pass cutoff [Hz] (see the module docstring for the trade-off)
 DEFAULT_MAX_GAP = 20  # longest gap [periods] bridged by the mean velocity over it
 
 

@@ -127,7 +127,7 @@ def parse_url(url: str) -> EndpointUrl:
         try:
             pairs = parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query))
         except ValueError:
-            raise ValueError(f"{where}: malformed query {query!r}, expected KEY=VALUE&...") from None
+            raise ValueError(f"{where}: malformed query {query!r}, expected KEY=VALUE") from None
         for key, value in pairs:
             if key not in FRI_QUERY_KEYS:
                 raise ValueError(

@@ -1,0 +1,420 @@
+"""``eava daemon``: the adaptive controller on a robot endpoint (zenoh://, fri://).
+
+    eava daemon --endpoint URL --controller {ca,ava,ca-ava,ca-eava} [--config FILE|EXP] ...
+
+The config is an experiment JSON file or a built-in name (``<repo>/experiments/configs/<name>
+.json``); the daemon uses its "controller" and "task" sections and ignores the plant. Without a
+task, it regulates at the first measured position. The run ends after ``--duration`` seconds of
+commanded ticks (default: the config's duration_s, else unbounded), ``--max-ticks`` answered
+states, SIGINT/SIGTERM, a controller torque above the robot's limits (``--on-limit stop``), or the
+robot leaving CMD after commanding (``--on-leave-cmd exit``). A clean stop answers one more state
+with HOLD, then closes the endpoint.
+
+At exit: ``--trace`` gets the trace arrays (pi_true unknown here: NaN), stdout gets one line of
+summary JSON (also written to ``--summary``). Exit codes: 0 a run that ended as asked (including a
+limit stop, reported in the summary), 1 the robot link failed (no first state, watchdog, endpoint
+error), 2 bad configuration (the message names the field).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import re
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import numpy as np
+
+from daemon.control.config import CONTROLLERS, ControllerConfig
+from daemon.control.task import Task
+from daemon.endpoint import Endpoint
+from daemon.endpoints import open_endpoint, parse_url
+from daemon.errors import ConfigError, EndpointError, LoopError
+from daemon.loop import ON_LIMIT
+from daemon.safety import DEFAULT_RATE
+from protocol import keys
+from protocol.messages import CommandMode, JointState, SessionState, TorqueCommand
+from protocol.robot import N_JOINTS
+
+log = logging.getLogger("daemon")
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "experiments" / "configs"
+DEFAULT_TRACE_CAPACITY = 120_000  # trace rows when the run is unbounded (120 s at 1 kHz)
+LEAVE_CMD = ("exit", "wait")
+EXIT_OK, EXIT_LINK, EXIT_CONFIG = 0, 1, 2
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The ``eava daemon`` options."""
+    p.add_argument("--endpoint", required=True, metavar="URL",
+                   help="zenoh://[tcp/HOST:PORT] or fri://HOST:PORT[?peer=HOST:PORT]")
+    p.add_argument("--controller", required=True, choices=CONTROLLERS)
+    p.add_argument("--config", default=None, metavar="FILE|EXP",
+                   help="experiment JSON file or built-in name (its controller and task)")
+    p.add_argument("--a", type=float, default=None, help="eAVA weight a_i (overrides eq. 21)")
+    p.add_argument("--robot", default=keys.DEFAULT_ROBOT, metavar="ID", help="robot id (zenoh)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="seconds of commanded ticks (default: the config's duration_s)")
+    p.add_argument("--max-ticks", type=int, default=None, metavar="N", help="states answered")
+    p.add_argument("--trace", type=Path, default=None, metavar="FILE.npz")
+    p.add_argument("--summary", type=Path, default=None, metavar="FILE.json")
+    p.add_argument("--watchdog", type=float, default=0.05, metavar="S",
+                   help="state timeout [s]; 100 in a row end the run")
+    p.add_argument("--startup-timeout", type=float, default=30.0, metavar="S",
+                   help="wait this long for the first state [s]")
+    p.add_argument("--on-limit", choices=ON_LIMIT, default="stop")
+    p.add_argument("--on-leave-cmd", choices=LEAVE_CMD, default="exit",
+                   help="when the robot leaves CMD after commanding: exit, or wait for CMD again")
+    p.add_argument("--rate-limit", type=float, default=DEFAULT_RATE, metavar="NM_PER_S",
+                   help=f"torque rate limit [Nm/s] (default {DEFAULT_RATE:g}; experiments: 1e6)")
+    p.add_argument("--rerun", default="off", metavar="off|spawn|connect:URL|save:FILE.rrd")
+    p.add_argument("--realtime", choices=("enforce", "ignore"), default="ignore",
+                   help="enforce: SCHED_FIFO at --rt-priority (failure: exit 2); ignore: gc only")
+    p.add_argument("--rt-priority", type=int, default=80, metavar="N")
+    p.add_argument("--cpu", type=int, default=None, metavar="N", help="pin the loop to a CPU")
+    p.add_argument("-v", "--verbose", action="count", default=0)
+
+
+# --- configuration -----------------------------------------------------------------------------
+
+
+def resolve_config(text: str) -> Path:
+    """An experiment file path, or the built-in ``experiments/configs/<text>.json``."""
+    p = Path(text)
+    if p.is_file():
+        return p
+    if re.fullmatch(r"[A-Za-z0-9_-]+", text) and (CONFIG_DIR / f"{text}.json").is_file():
+        return CONFIG_DIR / f"{text}.json"
+    builtin = ", ".join(sorted(f.stem for f in CONFIG_DIR.glob("*.json")))
+    raise ConfigError("config", f"{text!r} is neither a file nor a built-in ({builtin})")
+
+
+def load_config(text: str) -> dict[str, Any]:
+    """The experiment file as a dict (top level checked; sections are checked by their users)."""
+    path = resolve_config(text)
+    try:
+        d = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise ConfigError("config", f"{path}: cannot read JSON ({e})") from None
+    if not isinstance(d, dict):
+        raise ConfigError("config", f"{path}: expected a JSON object")
+    dur = d.get("duration_s")
+    if dur is not None and (isinstance(dur, bool) or not isinstance(dur, int | float)
+                            or not dur > 0):
+        raise ConfigError("duration_s", f"must be a number > 0, got {dur!r}")
+    return d
+
+
+@dataclass
+class Plan:
+    """What the arguments ask for, validated before anything is opened."""
+
+    cfg: ControllerConfig
+    task: Task | None
+    config_name: str | None
+    n_commanded: int | None  # commanded ticks to run (None: unbounded)
+    max_ticks: int | None
+    trace_capacity: int
+
+
+def make_plan(args: argparse.Namespace) -> Plan:
+    """Validate the arguments and the config; ConfigError / ValueError naming what is wrong."""
+    d = load_config(args.config) if args.config is not None else {}
+    cfg = ControllerConfig.from_dict(d.get("controller", {}), args.controller, args.a)
+    task = Task.from_dict(d["task"]) if "task" in d else None
+    parse_url(args.endpoint)
+    keys.state_key(args.robot)  # ValueError for a bad robot id
+    duration = args.duration if args.duration is not None else d.get("duration_s")
+    if duration is not None and not (duration > 0):
+        raise ConfigError("duration", f"must be > 0 [s], got {duration!r}")
+    n_cmd = None if duration is None or math.isinf(duration) else max(1, round(duration / cfg.dt))
+    if args.max_ticks is not None and args.max_ticks < 1:
+        raise ConfigError("max-ticks", f"must be >= 1, got {args.max_ticks}")
+    if not (math.isfinite(args.rate_limit) and args.rate_limit > 0):
+        raise ConfigError("rate-limit", f"must be a rate > 0 [Nm/s], got {args.rate_limit!r}")
+    for name in ("watchdog", "startup_timeout"):
+        v = getattr(args, name)
+        if not (math.isfinite(v) and v > 0):
+            raise ConfigError(name.replace("_", "-"), f"must be a time > 0 [s], got {v!r}")
+    if args.rerun != "off":
+        from daemon.telemetry import parse_rerun_option  # imports rerun: only when asked
+
+        parse_rerun_option(args.rerun)
+    bounds = [n for n in (n_cmd, args.max_ticks) if n is not None]
+    capacity = min(bounds) if bounds else DEFAULT_TRACE_CAPACITY
+    return Plan(cfg, task, args.config, n_cmd, args.max_ticks, capacity)
+
+
+# --- the session -------------------------------------------------------------------------------
+
+
+class _Session:
+    """The endpoint as the loop sees it: replays the first state (read during start-up) and
+    notes whether the robot left CMD after commanding."""
+
+    def __init__(self, endpoint: Endpoint) -> None:
+        self.endpoint = endpoint
+        self.pending: JointState | None = None
+        self.seen_cmd = False
+        self.left_cmd: SessionState | None = None
+
+    def open(self) -> None:
+        self.endpoint.open()
+
+    def close(self) -> None:
+        self.endpoint.close()
+
+    def read(self, timeout_s: float) -> JointState | None:
+        state, self.pending = self.pending, None
+        if state is None:
+            state = self.endpoint.read(timeout_s)
+        if state is not None:
+            if state.state == SessionState.CMD:
+                self.seen_cmd = True
+                self.left_cmd = None
+            elif self.seen_cmd:
+                self.left_cmd = state.state
+        return state
+
+    def write(self, command: TorqueCommand) -> None:
+        self.endpoint.write(command)
+
+    @property
+    def stats(self) -> dict[str, int]:
+        return self.endpoint.stats
+
+
+def _wait_first_state(endpoint: Endpoint, timeout_s: float,
+                      stop: threading.Event) -> JointState | None:
+    deadline = time.monotonic() + timeout_s
+    while not stop.is_set():
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            return None
+        state = endpoint.read(min(0.1, remaining))
+        if state is not None:
+            return state
+    return None
+
+
+def _install_signals(stop: threading.Event, caught: list[str]) -> Callable[[], None]:
+    """SIGINT/SIGTERM set ``stop``; returns a function restoring the previous handlers."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        caught.append(signal.Signals(signum).name)
+        stop.set()
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def restore() -> None:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+    return restore
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, float | np.floating):
+        return float(x) if math.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
+def _setup_logging(verbose: int) -> None:
+    if not logging.getLogger().handlers:
+        level = logging.WARNING if verbose <= 0 else logging.INFO if verbose == 1 else logging.DEBUG
+        logging.basicConfig(stream=sys.stderr, level=level,
+                            format="%(asctime)s %(name)s %(levelname)s: %(message)s")
+
+
+# --- main --------------------------------------------------------------------------------------
+
+
+def main(args: argparse.Namespace) -> int:
+    """Run the daemon; returns the exit code (0 done, 1 robot link failed, 2 bad config)."""
+    _setup_logging(getattr(args, "verbose", 0))
+    try:
+        plan = make_plan(args)
+    except (ConfigError, ValueError) as e:
+        print(f"eava daemon: {e}", file=sys.stderr)
+        return EXIT_CONFIG
+    stop = threading.Event()
+    caught: list[str] = []
+    restore = _install_signals(stop, caught)
+    try:
+        return _run(args, plan, stop, caught)
+    except (ConfigError, ValueError) as e:
+        print(f"eava daemon: {e}", file=sys.stderr)
+        return EXIT_CONFIG
+    finally:
+        restore()
+
+
+def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: list[str]) -> int:
+    from daemon.control.controller import AdaptiveController
+    from daemon.control.model import NominalModel
+    from daemon.control.trajectory import Trajectory
+    from daemon.loop import ControlLoop
+    from daemon.safety import SafetyChain
+    from daemon.timing import RealtimePolicy
+    from daemon.trace import TraceRecorder
+    from protocol.robot import limits
+
+    safety = SafetyChain(limits(), rate=args.rate_limit)
+    if args.realtime == "enforce":
+        policy = RealtimePolicy("enforce", cpu=args.cpu, fifo_priority=args.rt_priority,
+                                gc="freeze")
+    else:
+        policy = RealtimePolicy("ignore", cpu=args.cpu, gc="freeze")
+    nominal = NominalModel()
+    controller = None
+    if plan.task is not None:
+        controller = AdaptiveController(plan.cfg, plan.task.trajectory, nominal=nominal)
+    trace = TraceRecorder(plan.trace_capacity) if args.trace is not None else None
+    if trace is not None and plan.n_commanded is None and plan.max_ticks is None:
+        log.warning("unbounded run: the trace keeps the first %d commanded ticks", trace.capacity)
+
+    summary: dict[str, Any] = {"endpoint_url": args.endpoint, "controller": args.controller,
+                               "config": plan.config_name}
+    code = EXIT_OK
+    reason = ""
+    try:
+        endpoint = open_endpoint(args.endpoint, args.robot)
+    except EndpointError as e:
+        print(f"eava daemon: {e}", file=sys.stderr)
+        return EXIT_LINK
+    session = _Session(endpoint)
+    telemetry: Any = None
+    loop: Any = None
+    link_ok = True
+    try:
+        first = _wait_first_state(endpoint, args.startup_timeout, stop)
+        if first is None:
+            if stop.is_set():
+                reason = f"signal {caught[0] if caught else ''} before the first state".strip()
+            else:
+                reason = f"no state from the robot within {args.startup_timeout:g} s"
+                code = EXIT_LINK
+        else:
+            session.pending = first
+            if controller is None:  # no task: regulate where the robot is
+                log.info("no task in the config: regulating at the first measured q")
+                traj = Trajectory.regulation(np.array(first.q))
+                controller = AdaptiveController(plan.cfg, traj, nominal=nominal)
+            if args.rerun != "off":
+                from daemon.telemetry import Telemetry
+
+                telemetry = Telemetry(args.rerun, blueprint=None)  # daemon cannot import dashboards
+            loop = ControlLoop(session, controller, safety, watchdog_s=args.watchdog,
+                               trace=trace, telemetry=telemetry, on_limit=args.on_limit)
+            try:
+                summary["realtime"] = policy.apply()
+            except ConfigError as e:  # --realtime enforce could not get what it asked for
+                print(f"eava daemon: {e}", file=sys.stderr)
+                reason, code = f"realtime: {e}", EXIT_CONFIG
+            else:
+                reason, code, link_ok = _serve(args, plan, loop, session, stop, caught)
+    finally:
+        if loop is not None and link_ok:
+            _final_hold(session, loop, args.watchdog)
+        endpoint.close()
+        if telemetry is not None:
+            telemetry.close()
+
+    if loop is not None:
+        s = loop.summary
+        summary.update(
+            ticks=s.ticks, commanded=s.commanded, held=s.held, watchdog_faults=s.watchdog_faults,
+            stale=s.stale, limit_exceeded=s.limit_exceeded, stopped=s.stopped,
+            safety=s.safety, endpoint=endpoint.stats,  # after the final HOLD
+            compute_us={k: s.timing.get("compute", {}).get(k, math.nan)
+                        for k in ("p50", "p99", "max")},
+            telemetry_dropped=s.telemetry_dropped,
+            commanded_s=s.commanded * plan.cfg.dt,
+        )
+    else:
+        summary.update(ticks=0, commanded=0, held=0, watchdog_faults=0, stale=0,
+                       limit_exceeded=False, stopped=False, safety={}, endpoint=endpoint.stats,
+                       compute_us=dict.fromkeys(("p50", "p99", "max")), telemetry_dropped=0,
+                       commanded_s=0.0)
+    summary["reason"] = reason
+    summary["exit_code"] = code
+    if trace is not None:
+        args.trace.parent.mkdir(parents=True, exist_ok=True)
+        arrays: dict[str, Any] = trace.arrays(None, plan.cfg.gamma)  # pi_true unknown: NaN
+        np.savez_compressed(args.trace, **arrays)
+    text = json.dumps(_jsonable(summary), allow_nan=False)
+    if args.summary is not None:
+        args.summary.parent.mkdir(parents=True, exist_ok=True)
+        args.summary.write_text(text + "\n")
+    print(text, flush=True)
+    return code
+
+
+def _serve(args: argparse.Namespace, plan: Plan, loop: Any, session: _Session,
+           stop: threading.Event, caught: list[str]) -> tuple[str, int, bool]:
+    """Run the loop; (reason, exit code, whether the link still works)."""
+    s = loop.summary
+    why: list[str] = []
+
+    def until() -> bool:
+        if stop.is_set():
+            why.append(f"signal {caught[0] if caught else ''}".strip())
+        elif plan.n_commanded is not None and s.commanded >= plan.n_commanded:
+            why.append("duration reached")
+        elif args.on_leave_cmd == "exit" and session.left_cmd is not None:
+            why.append(f"robot left CMD (state {session.left_cmd.name})")
+        return bool(why)
+
+    try:
+        loop.run(max_ticks=plan.max_ticks, until=until)
+    except EndpointError as e:
+        return f"endpoint: {e.message}", EXIT_LINK, False
+    except LoopError as e:  # WatchdogTimeout
+        return f"watchdog: {e.message}", EXIT_LINK, False
+    if why:
+        return why[0], EXIT_OK, True
+    if s.stopped:
+        return s.reason, EXIT_OK, True
+    if plan.max_ticks is not None and s.ticks >= plan.max_ticks:
+        return "max ticks reached", EXIT_OK, True
+    return s.reason or "loop ended", EXIT_OK, True
+
+
+def _final_hold(session: _Session, loop: Any, timeout_s: float) -> None:
+    """Answer one more state with HOLD (clean stop); nothing if none comes within timeout_s."""
+    try:
+        state = session.read(timeout_s)
+        if state is not None:
+            session.write(TorqueCommand(seq=loop.summary.ticks, state_seq=state.seq,
+                                        tau=np.zeros(N_JOINTS), mode=CommandMode.HOLD))
+    except EndpointError as e:
+        log.warning("final HOLD not sent: %s", e)
+
+
+def _cli(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m daemon.main",
+                                     description=(__doc__ or "").split("\n")[0])
+    add_arguments(parser)
+    return main(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(_cli())

@@ -1,0 +1,515 @@
+"""daemon.endpoints: URL parsing, Zenoh and FRI endpoints over loopback, and the daemon's CLI
+end to end against an in-test FRI box."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from daemon.endpoints import open_endpoint, parse_url
+from daemon.endpoints.fri_endpoint import FriEndpoint
+from daemon.endpoints.zenoh_endpoint import ZenohEndpoint
+from protocol import keys, wire
+from protocol.fri import (
+    CMD_SIZE,
+    FRI_CMD_TORQUE,
+    FRI_CTRL_JNT_IMP,
+    FRI_QUALITY_PERFECT,
+    FRI_STATE_CMD,
+    FRI_STATE_MON,
+    FriCmd,
+    FriMsr,
+    decode_cmd,
+    encode_msr,
+)
+from protocol.messages import CommandMode, JointState, Quality, SessionState, TorqueCommand
+from protocol.robot import N_JOINTS
+
+WAIT = 10.0  # [s] upper bound on any wait; a pass takes milliseconds
+REPO = Path(__file__).resolve().parent.parent
+Q0 = np.array([0.0, 1.04, 0.0, -1.26, 0.0, 0.84, 0.0])  # exp1's q0 + initial error
+GRAVITY = np.array([0.0, -22.5, 0.3, 9.8, 0.1, 1.2, 0.0])
+OFFSET = np.array([0.0, 0.0, 0.01, 0.0, -0.02, 0.0, 0.0])
+
+
+def wait_until(cond: Callable[[], bool], timeout: float = WAIT) -> bool:
+    """Poll ``cond`` until it holds or ``timeout`` [s] passes."""
+    deadline = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.005)
+    return True
+
+
+def free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+# --- URLs ----------------------------------------------------------------------------------------
+
+
+def test_zenoh_url_defaults_to_the_server_endpoint() -> None:
+    spec = parse_url("zenoh://")
+    assert (spec.kind, spec.locator) == ("zenoh", keys.SERVER_ENDPOINT)
+
+
+def test_zenoh_url_with_a_locator() -> None:
+    spec = parse_url("zenoh://tcp/10.0.0.5:7448")
+    assert (spec.kind, spec.locator, spec.host, spec.port) == (
+        "zenoh", "tcp/10.0.0.5:7448", "10.0.0.5", 7448
+    )
+
+
+def test_fri_url_with_host_port_and_peer() -> None:
+    spec = parse_url("fri://192.168.0.2:49939?peer=192.168.0.10:49938")
+    assert (spec.kind, spec.host, spec.port) == ("fri", "192.168.0.2", 49939)
+    assert spec.options == {"peer": "192.168.0.10:49938"}
+
+
+def test_fri_url_defaults() -> None:
+    assert (parse_url("fri://").host, parse_url("fri://").port) == ("127.0.0.1", 49938)
+    assert parse_url("fri://127.0.0.1").port == 49938
+    assert parse_url("fri://[::1]:5000").host == "::1"
+
+
+@pytest.mark.parametrize(
+    ("url", "message"),
+    [
+        ("inproc", "needs a robot object in the same process"),
+        ("tcp://127.0.0.1:1", "unknown scheme 'tcp'"),
+        ("127.0.0.1:49938", "expected zenoh://"),
+        ("zenoh://127.0.0.1:7447", "expected a locator like tcp/HOST:PORT"),
+        ("zenoh://sctp/127.0.0.1:7447", "zenoh protocol 'sctp'"),
+        ("zenoh://tcp/127.0.0.1", "missing ':PORT'"),
+        ("zenoh://tcp/127.0.0.1:70000", "port 70000 outside"),
+        ("zenoh://tcp/:7447", "missing host"),
+        ("fri://127.0.0.1:abc", "port 'abc' is not a number"),
+        ("fri://127.0.0.1:49938/x", "no path"),
+        ("fri://127.0.0.1:49938?speed=3", "unknown option 'speed'"),
+        ("fri://::1:49938", "IPv6 addresses need brackets"),
+    ],
+)
+def test_bad_url_is_rejected_naming_url_and_problem(url: str, message: str) -> None:
+    with pytest.raises(ValueError, match=message) as info:
+        parse_url(url)
+    assert repr(url) in str(info.value)
+
+
+def test_non_loopback_bind_is_warned(caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level(logging.WARNING, logger="daemon.endpoints"):
+        ep = open_endpoint("fri://0.0.0.0:0")
+        ep.close()
+    assert any("not a loopback address" in r.message for r in caplog.records)
+
+
+def test_loopback_bind_is_not_warned(caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level(logging.WARNING, logger="daemon.endpoints"):
+        ep = open_endpoint("fri://127.0.0.1:0")
+        ep.close()
+    assert not caplog.records
+
+
+# --- Zenoh -----------------------------------------------------------------------------------
+
+
+def joint_state(seq: int) -> JointState:
+    return JointState(
+        seq=seq, t_ns=seq * 1_000_000, q=np.linspace(-1, 1, N_JOINTS) + seq * 1e-3,
+        dq=np.full(N_JOINTS, 0.1 * seq), state=SessionState.CMD,
+    )
+
+
+@pytest.fixture(scope="module")
+def zenoh_pair() -> Iterator[tuple[zenoh.Session, ZenohEndpoint]]:
+    """A peer standing in for the robot server (listening on a free port) and an endpoint."""
+    locator = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
+    server = zenoh.open(keys.zenoh_config(listen=locator))
+    endpoint = open_endpoint(f"zenoh://{locator}", robot="test")
+    assert isinstance(endpoint, ZenohEndpoint)
+    try:
+        yield server, endpoint
+    finally:
+        endpoint.close()
+        server.close()
+
+
+@pytest.fixture(scope="module")
+def state_publisher(zenoh_pair: tuple[zenoh.Session, ZenohEndpoint]) -> zenoh.Publisher:
+    server, _ = zenoh_pair
+    pub = server.declare_publisher(keys.state_key("test"))
+
+    def matched() -> bool:
+        return bool(pub.matching_status.matching)  # type: ignore[attr-defined]  # stub: bool
+
+    assert wait_until(matched), "endpoint never subscribed"
+    return pub
+
+
+def drain(endpoint: ZenohEndpoint) -> None:
+    while endpoint.read(0.0) is not None:
+        pass
+
+
+def test_zenoh_read_returns_the_published_state(
+    zenoh_pair: tuple[zenoh.Session, ZenohEndpoint], state_publisher: zenoh.Publisher
+) -> None:
+    _, endpoint = zenoh_pair
+    drain(endpoint)
+    sent = joint_state(7)
+    state_publisher.put(wire.encode_state(sent))
+    got = endpoint.read(WAIT)
+    assert got is not None
+    assert (got.seq, got.t_ns, got.state) == (7, sent.t_ns, SessionState.CMD)
+    np.testing.assert_array_equal(got.q, sent.q)
+    np.testing.assert_array_equal(got.dq, sent.dq)
+
+
+def test_zenoh_read_times_out_with_none(zenoh_pair: tuple[zenoh.Session, ZenohEndpoint]) -> None:
+    _, endpoint = zenoh_pair
+    drain(endpoint)
+    t0 = time.monotonic()
+    assert endpoint.read(0.05) is None
+    assert time.monotonic() - t0 >= 0.04
+
+
+def test_zenoh_malformed_payload_is_counted_and_dropped(
+    zenoh_pair: tuple[zenoh.Session, ZenohEndpoint], state_publisher: zenoh.Publisher
+) -> None:
+    _, endpoint = zenoh_pair
+    drain(endpoint)
+    before = endpoint.stats["malformed"]
+    state_publisher.put(b"\x93not a state")
+    state_publisher.put(wire.encode_state(joint_state(8)))
+    got = endpoint.read(WAIT)
+    assert got is not None and got.seq == 8
+    assert endpoint.stats["malformed"] == before + 1
+
+
+def test_zenoh_newest_state_wins_and_the_older_is_counted(
+    zenoh_pair: tuple[zenoh.Session, ZenohEndpoint], state_publisher: zenoh.Publisher
+) -> None:
+    _, endpoint = zenoh_pair
+    drain(endpoint)
+    before = endpoint.stats
+    state_publisher.put(wire.encode_state(joint_state(10)))
+    state_publisher.put(wire.encode_state(joint_state(11)))
+    assert wait_until(lambda: endpoint.stats["states"] == before["states"] + 2)
+    got = endpoint.read(WAIT)
+    assert got is not None and got.seq == 11
+    assert endpoint.stats["overwritten"] == before["overwritten"] + 1
+    assert endpoint.read(0.0) is None
+
+
+def test_zenoh_write_arrives_decoded_at_the_server(
+    zenoh_pair: tuple[zenoh.Session, ZenohEndpoint],
+) -> None:
+    server, endpoint = zenoh_pair
+    received: list[TorqueCommand] = []
+    got = threading.Event()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        received.append(wire.decode_command(sample.payload.to_bytes()))
+        got.set()
+
+    sub = server.declare_subscriber(keys.command_key("test"), on_sample)
+    try:
+        assert wait_until(lambda: endpoint.command_matched), "server never subscribed"
+        sent = TorqueCommand(seq=3, state_seq=11, tau=np.arange(N_JOINTS, dtype=float))
+        endpoint.write(sent)
+        assert got.wait(WAIT), "command never arrived"
+    finally:
+        sub.undeclare()
+    (back,) = received
+    assert (back.seq, back.state_seq, back.mode) == (3, 11, CommandMode.TORQUE)
+    np.testing.assert_array_equal(back.tau, sent.tau)
+    assert endpoint.stats["commands"] >= 1
+
+
+def test_zenoh_endpoint_declares_its_liveliness_token(
+    zenoh_pair: tuple[zenoh.Session, ZenohEndpoint],
+) -> None:
+    server, _ = zenoh_pair
+    key = keys.liveliness_key("test", "daemon")
+    replies = list(server.liveliness().get(key, timeout=WAIT))
+    assert [str(r.ok.key_expr) for r in replies if r.ok is not None] == [key]
+
+
+# --- FRI ---------------------------------------------------------------------------------------
+
+
+def make_msr(seq: int, q: np.ndarray = Q0, state: int = FRI_STATE_CMD) -> FriMsr:
+    return FriMsr(
+        send_seq=seq & 0xFFFF, refl_seq=0, timestamp=1.0 + seq * 1e-3, state=state,
+        quality=FRI_QUALITY_PERFECT, desired_msr_sample_time=1e-3, desired_cmd_sample_time=1e-3,
+        power=0x7F, control=FRI_CTRL_JNT_IMP, msr_jnt_pos=q, cmd_jnt_pos=q - OFFSET,
+        cmd_jnt_pos_fri_offset=OFFSET, msr_jnt_trq=GRAVITY + 0.5,
+        est_ext_jnt_trq=np.full(N_JOINTS, 0.25), gravity=GRAVITY,
+    )
+
+
+class Box:
+    """A UDP socket standing in for the KUKA box: sends MSRs, receives CMDs."""
+
+    def __init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.address = self.sock.getsockname()
+
+    def send(self, data: bytes | FriMsr, to: tuple[str, int]) -> None:
+        self.sock.sendto(encode_msr(data) if isinstance(data, FriMsr) else data, to)
+
+    def recv_cmd(self, timeout: float = WAIT) -> FriCmd:
+        self.sock.settimeout(timeout)
+        data, _ = self.sock.recvfrom(4096)
+        assert len(data) == CMD_SIZE
+        return decode_cmd(data)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+@pytest.fixture
+def box() -> Iterator[Box]:
+    b = Box()
+    yield b
+    b.close()
+
+
+@pytest.fixture
+def fri() -> Iterator[FriEndpoint]:
+    ep = FriEndpoint("127.0.0.1", 0)
+    ep.open()
+    yield ep
+    ep.close()
+
+
+def to(ep: FriEndpoint) -> tuple[str, int]:
+    assert ep.address is not None
+    return ep.address
+
+
+def torque(seq: int, tau: np.ndarray, mode: CommandMode = CommandMode.TORQUE) -> TorqueCommand:
+    return TorqueCommand(seq=seq, state_seq=seq, tau=tau, mode=mode)
+
+
+def test_fri_read_returns_a_joint_state_with_estimated_velocity(
+    fri: FriEndpoint, box: Box
+) -> None:
+    v = np.linspace(-0.4, 0.4, N_JOINTS)
+    for k in range(20):
+        box.send(make_msr(k, Q0 + k * 1e-3 * v), to(fri))
+        state = fri.read(WAIT)
+        assert state is not None and state.seq == k
+    assert state is not None
+    assert state.t_ns == round(float(np.float32(1.0 + 19e-3)) * 1e9)
+    assert (state.state, state.quality) == (SessionState.CMD, Quality.PERFECT)
+    np.testing.assert_allclose(state.q, Q0 + 19e-3 * v, atol=1e-6)  # float32 on the wire
+    np.testing.assert_allclose(state.dq, v, atol=1e-3)
+    np.testing.assert_allclose(state.tau_msr, GRAVITY + 0.5, atol=1e-5)
+    np.testing.assert_allclose(state.tau_ext, 0.25)
+    assert fri.stats["states"] == 20 and fri.stats["gaps"] == 0
+
+
+def test_fri_read_times_out_with_none(fri: FriEndpoint) -> None:
+    assert fri.read(0.02) is None
+
+
+def test_fri_write_in_cmd_sends_tau_minus_gravity_echoing_the_sequence(
+    fri: FriEndpoint, box: Box
+) -> None:
+    tau = np.array([1.0, -20.0, 2.0, 12.0, -0.5, 1.0, 0.2])
+    seqs = []
+    for k in (41, 42):
+        box.send(make_msr(k), to(fri))
+        state = fri.read(WAIT)
+        assert state is not None
+        fri.write(torque(k, tau))
+        cmd = box.recv_cmd()
+        assert cmd.refl_seq == k
+        assert cmd.cmd_flags == FRI_CMD_TORQUE
+        np.testing.assert_allclose(cmd.add_jnt_trq, tau - GRAVITY, atol=1e-5)
+        np.testing.assert_allclose(cmd.jnt_pos, (Q0 - OFFSET) + OFFSET, atol=1e-6)
+        np.testing.assert_array_equal(cmd.jnt_stiffness, 0.0)
+        np.testing.assert_array_equal(cmd.jnt_damping, 0.0)
+        seqs.append(cmd.send_seq)
+    assert seqs[1] == (seqs[0] + 1) & 0xFFFF
+    assert fri.stats["commands"] == 2
+
+
+def test_fri_write_in_mon_mirrors_with_zero_torque(fri: FriEndpoint, box: Box) -> None:
+    box.send(make_msr(5, state=FRI_STATE_MON), to(fri))
+    state = fri.read(WAIT)
+    assert state is not None and state.state == SessionState.MON
+    fri.write(torque(5, np.full(N_JOINTS, 3.0)))
+    cmd = box.recv_cmd()
+    assert cmd.refl_seq == 5
+    np.testing.assert_array_equal(cmd.add_jnt_trq, 0.0)
+    np.testing.assert_allclose(cmd.jnt_pos, Q0, atol=1e-6)
+
+
+def test_fri_hold_in_cmd_mirrors_with_zero_torque(fri: FriEndpoint, box: Box) -> None:
+    box.send(make_msr(6), to(fri))
+    assert fri.read(WAIT) is not None
+    fri.write(torque(6, np.full(N_JOINTS, 3.0), CommandMode.HOLD))
+    cmd = box.recv_cmd()
+    np.testing.assert_array_equal(cmd.add_jnt_trq, 0.0)
+    np.testing.assert_allclose(cmd.jnt_pos, Q0, atol=1e-6)
+
+
+def test_fri_answers_each_msr_once(fri: FriEndpoint, box: Box) -> None:
+    box.send(make_msr(1), to(fri))
+    assert fri.read(WAIT) is not None
+    fri.write(torque(1, np.zeros(N_JOINTS)))
+    fri.write(torque(1, np.zeros(N_JOINTS)))
+    box.recv_cmd()
+    assert fri.stats["commands"] == 1 and fri.stats["duplicate_writes"] == 1
+
+
+def test_fri_foreign_sender_is_dropped_and_counted(fri: FriEndpoint, box: Box) -> None:
+    box.send(make_msr(1), to(fri))
+    assert fri.read(WAIT) is not None  # the box is now the peer
+    other = Box()
+    try:
+        other.send(make_msr(2, q=Q0 + 0.5), to(fri))
+        box.send(make_msr(2), to(fri))
+        state = fri.read(WAIT)
+    finally:
+        other.close()
+    assert state is not None
+    np.testing.assert_allclose(state.q, Q0, atol=1e-6)
+    assert fri.stats["foreign"] == 1
+
+
+def test_fri_configured_peer_is_the_only_one_answered(box: Box) -> None:
+    other = Box()
+    ep = open_endpoint("fri://127.0.0.1:0", peer=f"127.0.0.1:{box.address[1]}")
+    assert isinstance(ep, FriEndpoint)
+    try:
+        other.send(make_msr(1, q=Q0 + 0.5), to(ep))  # first, but not the configured peer
+        box.send(make_msr(1), to(ep))
+        state = ep.read(WAIT)
+        assert state is not None
+        np.testing.assert_allclose(state.q, Q0, atol=1e-6)
+        assert ep.stats["foreign"] == 1
+    finally:
+        ep.close()
+        other.close()
+
+
+def test_fri_wrong_size_datagram_is_counted_as_malformed(fri: FriEndpoint, box: Box) -> None:
+    box.send(encode_msr(make_msr(1))[:500], to(fri))
+    box.send(b"\x00" * 2000, to(fri))
+    box.send(make_msr(2), to(fri))
+    state = fri.read(WAIT)
+    assert state is not None and state.seq == 2
+    assert fri.stats["malformed"] == 2
+
+
+def test_fri_sequence_gap_is_counted_and_resets_the_velocity(fri: FriEndpoint, box: Box) -> None:
+    v = np.full(N_JOINTS, 0.3)
+    for k in range(10):
+        box.send(make_msr(k, Q0 + k * 1e-3 * v), to(fri))
+        assert fri.read(WAIT) is not None
+    box.send(make_msr(12, Q0 + 9e-3 * v), to(fri))  # two lost, and the arm stopped
+    state = fri.read(WAIT)
+    assert state is not None and fri.stats["gaps"] == 1
+    np.testing.assert_allclose(state.dq, 0.0, atol=1e-3)
+
+
+def test_fri_queued_msrs_answer_the_newest(fri: FriEndpoint, box: Box) -> None:
+    v = np.full(N_JOINTS, 0.2)
+    for k in range(5):  # on loopback, sendto returns once the datagram is queued
+        box.send(make_msr(k, Q0 + k * 1e-3 * v), to(fri))
+    states: list[JointState] = []
+    while not states or states[-1].seq != 4:
+        state = fri.read(WAIT)
+        assert state is not None
+        states.append(state)
+    assert fri.stats["skipped"] == 5 - len(states) >= 1
+    np.testing.assert_allclose(states[-1].dq, v, atol=1e-3)  # every queued MSR fed the estimate
+    assert fri.stats["gaps"] == 0
+
+
+# --- the daemon, end to end ----------------------------------------------------------------
+
+
+def test_daemon_cli_runs_50_ticks_against_an_fri_box(tmp_path: Path) -> None:
+    port = free_port(socket.SOCK_DGRAM)
+    trace = tmp_path / "trace.npz"
+    summary_file = tmp_path / "summary.json"
+    box = Box()
+    stop = threading.Event()
+    cmds: list[FriCmd] = []
+    sent_seqs: list[int] = []
+
+    def serve() -> None:
+        """Send an MSR, wait (briefly) for its CMD, next MSR; like the box, never waits long."""
+        k = 0
+        while not stop.is_set():
+            box.send(make_msr(k), ("127.0.0.1", port))
+            sent_seqs.append(k)
+            try:
+                cmds.append(box.recv_cmd(timeout=0.02))
+            except TimeoutError:
+                pass
+            k += 1
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "daemon.main", "--endpoint", f"fri://127.0.0.1:{port}",
+             "--controller", "ca", "--config", "exp1", "--max-ticks", "50",
+             "--trace", str(trace), "--summary", str(summary_file)],
+            cwd=tmp_path, env=env, capture_output=True, text=True, timeout=50,
+        )
+    finally:
+        stop.set()
+        thread.join(WAIT)
+        box.sock.settimeout(0.0)
+        try:  # a CMD that arrived after the thread's last look
+            while True:
+                cmds.append(decode_cmd(box.sock.recv(4096)))
+        except BlockingIOError:
+            pass
+        box.close()
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert summary == json.loads(summary_file.read_text())
+    assert summary["ticks"] == 50
+    assert summary["commanded"] + summary["held"] + summary["stale"] == 50
+    assert summary["commanded"] >= 45  # the box is in CMD throughout
+    assert summary["reason"] == "max ticks reached"
+    assert summary["stopped"] is False and summary["limit_exceeded"] is False
+    assert summary["watchdog_faults"] == 0
+    assert summary["endpoint"]["commands"] == 51  # the 50 ticks and the final HOLD
+    assert summary["endpoint"]["malformed"] == 0
+    assert summary["compute_us"]["p50"] > 0
+    assert set(summary["safety"]) == {"nonfinite", "clamped", "rate_limited", "envelope"}
+    # Every CMD echoes an MSR the box sent, in torque mode, and the last one holds (zero torque).
+    assert len(cmds) >= 51
+    assert all(c.refl_seq in sent_seqs and c.cmd_flags == FRI_CMD_TORQUE for c in cmds)
+    np.testing.assert_array_equal(cmds[-1].add_jnt_trq, 0.0)
+    assert np.any(cmds[10].add_jnt_trq != 0.0)
+    data = np.load(trace)
+    assert data["t"].shape == (summary["commanded"],)
+    assert data["q"].shape == (summary["commanded"], N_JOINTS)
+    np.testing.assert_allclose(data["q"][0], Q0, atol=1e-6)
+    assert np.all(np.isnan(data["pi_true"]))
+    assert np.all(np.isfinite(data["tau"]))
