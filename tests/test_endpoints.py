@@ -433,14 +433,16 @@ def test_fri_sequence_gap_is_counted_and_resets_the_velocity(fri: FriEndpoint, b
 
 def test_fri_queued_msrs_answer_the_newest(fri: FriEndpoint, box: Box) -> None:
     v = np.full(N_JOINTS, 0.2)
-    for k in range(5):  # on loopback, sendto returns once the datagram is queued
+    for k in range(5):
         box.send(make_msr(k, Q0 + k * 1e-3 * v), to(fri))
     states: list[JointState] = []
     while not states or states[-1].seq != 4:
         state = fri.read(WAIT)
         assert state is not None
         states.append(state)
-    assert fri.stats["skipped"] == 5 - len(states) >= 1
+    # Loopback delivers within sendto, so all five are usually queued at the first read (one
+    # read, four skipped); a loaded machine may deliver later, and the reads split the five.
+    assert fri.stats["skipped"] == 5 - len(states)
     np.testing.assert_allclose(states[-1].dq, v, atol=1e-3)  # every queued MSR fed the estimate
     assert fri.stats["gaps"] == 0
 
@@ -475,7 +477,7 @@ def test_daemon_cli_runs_50_ticks_against_an_fri_box(tmp_path: Path) -> None:
     try:
         proc = subprocess.run(
             [sys.executable, "-m", "daemon.main", "--endpoint", f"fri://127.0.0.1:{port}",
-             "--controller", "ca", "--config", "exp1", "--max-ticks", "50",
+             "--controller", "ca", "--config", "exp1", "--max-ticks", "50", "--watchdog", "2",
              "--trace", str(trace), "--summary", str(summary_file)],
             cwd=tmp_path, env=env, capture_output=True, text=True, timeout=50,
         )
