@@ -125,9 +125,11 @@ class ControlLoop:
             cmd = self._hold(state)
             self.flight.record(state, cmd)
             return cmd
-        if not self._active:  # entering CMD: clean controller state, ramp from zero
+        if not self._active:  # entering CMD: clean controller state
             self.controller.reset()
-            self.safety.reset()
+            # the rate limiter ramps from the torque the robot applies now (its hold torque:
+            # on the KUKA box gravity compensation), not from zero, which would drop the arm
+            self.safety.reset(np.clip(state.tau_msr, -self._tau_max, self._tau_max))
             self._applied[:] = 0.0
             self._t0_ns = state.t_ns
             self._active = True

@@ -26,6 +26,9 @@ def _run_args(p: argparse.ArgumentParser) -> None:
                    help="output directory (default runs/EXP-CONTROLLER)")
     p.add_argument("--rerun", default="off", metavar="{off,spawn,connect:URL,save:FILE.rrd}",
                    help="stream the controller's diagnostics to Rerun (default off)")
+    p.add_argument("--transport", choices=("inproc", "zenoh", "fri"), default="inproc",
+                   help="inproc (default), or robot server and daemon as two processes over "
+                        "Zenoh or FRI 1.x on 127.0.0.1, in lockstep")
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -34,8 +37,15 @@ def _run(args: argparse.Namespace) -> int:
 
     exp = load(args.experiment)
     out = args.out or Path("runs") / f"{exp.name}-{args.controller}"
-    r = run_experiment(exp, args.controller, a=args.a, ideal=args.ideal, duration=args.duration,
-                       seed=args.seed, out=out, progress=True, rerun=args.rerun)
+    if args.transport == "inproc":
+        r = run_experiment(exp, args.controller, a=args.a, ideal=args.ideal,
+                           duration=args.duration, seed=args.seed, out=out, progress=True,
+                           rerun=args.rerun)
+    else:
+        from experiments.transport import run_over_transport
+
+        r = run_over_transport(exp, args.controller, args.transport, a=args.a, ideal=args.ideal,
+                               duration=args.duration, seed=args.seed, out=out, rerun=args.rerun)
     m = r.metrics
     if sys.stdout.isatty():
         print(f"{exp.name} {args.controller}: final |q~| {m['final_q_err']:.4f} rad, "

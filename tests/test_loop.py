@@ -139,3 +139,17 @@ def test_watchdog_ends_the_loop_with_a_flight_record() -> None:
         loop.run()
     assert len(e.value.flight_record) == 2
     assert loop.summary.watchdog_faults == 5
+
+
+def test_entering_cmd_ramps_from_the_robots_current_torque() -> None:
+    """The rate limiter starts from the measured (hold) torque, so entering CMD does not drop
+    the arm to zero torque for the length of the ramp."""
+    from daemon.safety import SafetyChain
+
+    ctrl = StubController()
+    hold = np.array([0.0, -36.0, 0.0, 9.0, 0.0, 0.0, 0.0])
+    ctrl.out = hold + 0.5
+    st0 = JointState(seq=0, t_ns=0, q=Q0, dq=np.zeros(7), tau_msr=hold)
+    loop = ControlLoop(ListEndpoint([st0]), ctrl, SafetyChain(limits(), rate=1000.0))
+    cmd = loop.tick(st0)
+    np.testing.assert_allclose(cmd.tau, hold + 0.5)  # within one tick's 1 Nm of the hold torque
