@@ -99,9 +99,10 @@ COMMANDS: dict[str, tuple[str, tuple[Callable, Callable] | None]] = {
     "daemon": ("the control daemon on an endpoint (zenoh://, fri://)", None),
     "bench": ("timing figures measured on this machine (controller step, loops, telemetry)",
               None),
+    "sweep": ("parameter sweeps (controllers x a x seeds) in parallel, one report", None),
 }
 MODULES = {"report": "dashboards.report", "sim": "sim_server.main", "daemon": "daemon.main",
-           "bench": "experiments.bench"}
+           "bench": "experiments.bench", "sweep": "experiments.sweep"}
 
 
 def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
