@@ -78,6 +78,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rate-limit", type=float, default=DEFAULT_RATE, metavar="NM_PER_S",
                    help=f"torque rate limit [Nm/s] (default {DEFAULT_RATE:g}; experiments: 1e6)")
     p.add_argument("--rerun", default="off", metavar="off|spawn|connect:URL|save:FILE.rrd")
+    p.add_argument("--blueprint", type=Path, default=None, metavar="FILE.rbl",
+                   help="Rerun blueprint to embed (python -m dashboards.blueprint FILE.rbl)")
     p.add_argument("--realtime", choices=("enforce", "ignore"), default="ignore",
                    help="enforce: SCHED_FIFO at --rt-priority (failure: exit 2); ignore: gc only")
     p.add_argument("--rt-priority", type=int, default=80, metavar="N")
@@ -321,7 +323,8 @@ def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: li
             if args.rerun != "off":
                 from daemon.telemetry import Telemetry
 
-                telemetry = Telemetry(args.rerun, blueprint=None)  # daemon cannot import dashboards
+                # the daemon cannot import dashboards: the blueprint comes as a saved .rbl file
+                telemetry = Telemetry(args.rerun, blueprint_file=args.blueprint)
             loop = ControlLoop(session, controller, safety, watchdog_s=args.watchdog,
                                trace=trace, telemetry=telemetry, on_limit=args.on_limit)
             try:

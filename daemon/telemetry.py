@@ -233,7 +233,8 @@ class Telemetry:
 
     mode: a ``--rerun`` string or RerunOption; app_id: Rerun application id; blueprint: default
     blueprint embedded in the recording; queue_size: ring capacity [records]; batch: most rows
-    per send; period_s: drain period [s]; arm_hz: rate of the 3D view [Hz].
+    per send; period_s: drain period [s]; arm_hz: rate of the 3D view [Hz]; blueprint_file: a
+    blueprint saved as .rbl (``python -m dashboards.blueprint FILE.rbl``) to embed instead.
     """
 
     def __init__(
@@ -246,6 +247,7 @@ class Telemetry:
         *,
         period_s: float = 0.2,
         arm_hz: float = 30.0,
+        blueprint_file: str | Path | None = None,
     ) -> None:
         self.option = mode if isinstance(mode, RerunOption) else parse_rerun_option(mode)
         if queue_size < 1 or batch < 1:
@@ -280,6 +282,8 @@ class Telemetry:
         self._arm_bin = -(2**62)
         self.recording = rr.RecordingStream(app_id)
         self._connect(blueprint)
+        if blueprint_file is not None:  # a saved .rbl (the daemon cannot import dashboards)
+            self.recording.log_file_from_path(Path(blueprint_file))
         self._log_static()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="telemetry", daemon=True)

@@ -101,3 +101,14 @@ def serve_web(
     )
     rr.serve_web_viewer(web_port=web_port, open_browser=open_browser, connect_to=grpc_url)
     return f"http://localhost:{web_port}/?url={grpc_url}"
+
+
+def save(path: str, app_id: str = "eava") -> None:
+    """Write the default blueprint to an .rbl file (for processes that cannot import this)."""
+    default_blueprint().save(app_id, path)
+
+
+if __name__ == "__main__":
+    import sys
+
+    save(sys.argv[1] if len(sys.argv) > 1 else "eava.rbl")

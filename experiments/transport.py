@@ -93,6 +93,12 @@ def run_over_transport(
               "--rerun", rerun]
     if a is not None:
         d_args += ["--a", f"{a}"]
+    if rerun != "off":  # the daemon cannot import dashboards: hand it the blueprint as a file
+        from dashboards.blueprint import save as save_blueprint
+
+        bp = work / "eava.rbl"
+        save_blueprint(str(bp), app_id="eava")
+        d_args += ["--blueprint", str(bp)]
     if ideal:
         sim_args.append("--ideal")
     if transport == "zenoh":
