@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from daemon.control.pseudo_inertia import l_to_L, parameters, pseudo_inertia
+from daemon.control.pseudo_inertia import _LMAP, _PHI_INV, pseudo_inertia
 
 _EPS = 1e-17  # truncation error target of the series
 # Largest |eigenvalue| of X in one step. Pi changes by at most exp(2 * 2) along any direction per
@@ -41,13 +41,17 @@ def _series_order(norm: float) -> int:
     return k
 
 
+_EYE4 = np.eye(4)
+_EYE4.setflags(write=False)
+
+
 def exp_step(x: np.ndarray) -> tuple[np.ndarray, float]:
     """exp(X) for a batch of symmetric X (n, 4, 4), and sum_i D_M of the step Pi -> F e^{2X} F^T.
 
     Frobenius norm bounds the spectral norm, so the series bound holds per matrix.
     """
     norm = math.sqrt(float(np.vdot(x, x)))
-    eye = np.eye(x.shape[-1])
+    eye = _EYE4 if x.shape[-1] == 4 else np.eye(x.shape[-1])
     if norm > _SERIES_MAX_NORM:  # exact path for large steps
         w, v = np.linalg.eigh(x)
         w = np.clip(w, -MAX_LOG_STEP, MAX_LOG_STEP)
@@ -62,7 +66,7 @@ def exp_step(x: np.ndarray) -> tuple[np.ndarray, float]:
         d_m += (-2.0) ** j * float(np.vdot(power, x)) / (fact * j)  # tr(X^j) = <X^(j-1), X>
         power = power @ x
         fact *= j
-        e = e + power / fact
+        e += power * (1.0 / fact)
     return e, d_m
 
 
@@ -100,6 +104,13 @@ class NaturalAdaptation:
                 )
             self.F = np.linalg.cholesky(P0)
         self._scale = -0.5 * self.gamma * self.dt
+        # columns of l that belong to the adapted links (a slice when contiguous)
+        self._lsel: slice | np.ndarray = (
+            slice(10 * self._sel.start, 10 * self._sel.stop)
+            if isinstance(self._sel, slice)
+            else (10 * self.links[:, None] + np.arange(10)).reshape(-1)
+        )
+        self._n_sel = len(self.links)
 
     @property
     def active(self) -> bool:
@@ -115,10 +126,15 @@ class NaturalAdaptation:
         summed pseudo-distance Delta D_M between the estimates before and after the step."""
         if not self.active:
             return 0.0
-        L = l_to_L(l.reshape(self.n_links, 10)[self._sel])
+        L = (l[self._lsel].reshape(self._n_sel, 10) @ _LMAP).reshape(self._n_sel, 4, 4)
         # X is symmetric up to rounding; Pi = F F^T stays SPD for any nonsingular F regardless
-        x = (self._scale * np.swapaxes(self.F, -1, -2)) @ L @ self.F
+        F = self.F
+        Ft = F.transpose(0, 2, 1)
+        x = (Ft @ L) @ F
+        x *= self._scale
         e, d_m = exp_step(x)
-        self.F = self.F @ e
-        self._pi_links[self._sel] = parameters(self.pseudo_inertias())
+        F = F @ e
+        self.F = F
+        P = F @ F.transpose(0, 2, 1)
+        self._pi_links[self._sel] = P.reshape(self._n_sel, 16) @ _PHI_INV
         return d_m

@@ -97,9 +97,13 @@ class FilteredRegressor:
         if self._q_prev is not None:
             b = 1.0 - self.alpha
             ddq = (dq - self._dq_prev) / self.dt
-            yk = self._reg.Y(self._q_prev, self._dq_prev, ddq)
-            self.W *= self.alpha
-            self.W += b * yk
+            yk = pin.computeJointTorqueRegressor(  # a view of Pinocchio's buffer: used at once
+                self._reg._model, self._reg._data, self._q_prev, self._dq_prev, ddq
+            )
+            W = self.W
+            W -= yk
+            W *= self.alpha  # W <- alpha W + (1 - alpha) Y = alpha (W - Y) + Y
+            W += yk
             self.y *= self.alpha
             self.y += b * tau_prev
             self._q_prev[:] = q
