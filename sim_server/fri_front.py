@@ -1,0 +1,355 @@
+"""FRI 1.x front-end: the robot server as a KUKA KRC2lr box speaking UDP (``protocol.fri``).
+
+The box binds a UDP socket on 127.0.0.1 (ephemeral port unless told) and sends one 916-byte MSR
+per cycle to the remote (default 127.0.0.1:49938); it expects one 376-byte CMD whose reflSeqCount
+echoes the MSR's sendSeqCount (16-bit, wrapping). Only the configured remote's datagrams are
+accepted: others are counted as foreign, undecodable ones as malformed, CMDs that do not answer
+the current MSR as stale (and as late when they answer a cycle that went missing).
+
+MSR contents: msrJntPos = q + noise; cmdJntPos = msrJntPos (offset 0) while torque commanding;
+msrCartPos = cmdCartPos = the flange frame (3x4, base frame); msrJntTrq = the torque applied in
+the last step; estExtJntTrq = the plant's disturbance torque; jacobian (6x7 at the flange origin,
+base frame, rows X Y Z RZ RY RX), massMatrix (7x7) and gravity (7) from the box's own nominal
+model (no payload) at msrJntPos; timestamp = box cycles * cycle [s]; desired sample times = the
+cycle (0.001 s unless ``--cycle-ms``);
+power 0x7F; control JNT_IMP (3); statistics from ``server.LinkQuality``. No joint velocity.
+
+State machine (start in MON; the box runs a KRL loop "wait for PERFECT, friStart"):
+
+- MON: commanded torques are ignored. Before the first CMD physics does not advance (the arm rests
+  at its initial pose, plant time 0); after a fallback the plant holds (``Plant.stop``). After
+  ``perfect_cycles`` consecutive cycles with quality PERFECT and an answer whose jntPos mirrors
+  cmdJntPos + cmdJntPosFriOffset, the next MSR reports CMD (the answer's cmdFlags are frozen).
+  A latched error (below) or a limit violation keeps the box in MON.
+- CMD: joint impedance; with the torque flags: applied torque = gravity (as sent in the MSR) +
+  addJntTrq + K (jntPos - msrJntPos) - D dq, D = 2 jntDamping sqrt(K diag(M)) (zero for pure
+  torque control, K = D = 0). Falls back to MON (plant holds) when: ``hold_after`` consecutive
+  cycles had no answer in time ("commands lost"; the ones before repeat the last addJntTrq), the
+  quality drops below OK, jntPos differs from the mirror by more than ``mirror_tol`` (latched
+  error ``ERR_INTERPOLATION``), cmdFlags change (latched ``ERR_FLAGS``), or the plant hits a
+  limit (latched ``ERR_LIMIT``). The MSR ``error`` field carries the latched code.
+
+In lockstep a cycle waits for its answer (re-sent unchanged every 20 ms), so there are no misses
+and the quality is PERFECT once answers flow: a lockstep run enters CMD after ``perfect_cycles``
+answered MON cycles and its motion starts at t = 0 like the in-process run.
+"""
+
+from __future__ import annotations
+
+import select
+import socket
+import time
+from collections import deque
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from protocol import fri
+from protocol.messages import Quality, SessionState
+from protocol.robot import DT, FLANGE_BODY, N_JOINTS
+from sim_server.plant import Plant
+from sim_server.server import LinkQuality
+
+DEFAULT_REMOTE = ("127.0.0.1", fri.FRI_DEFAULT_PORT)
+PERFECT_CYCLES = 200  # PERFECT cycles in MON before CMD
+MIRROR_TOL = 1e-3  # allowed |jntPos - (cmdJntPos + offset)| [rad]
+POWER_ON = 0x7F  # one bit per drive
+ERR_NONE = 0
+ERR_INTERPOLATION = 1  # jntPos did not mirror cmdJntPos + offset
+ERR_FLAGS = 2  # cmdFlags changed while in CMD
+ERR_LIMIT = 3  # torque, speed or range limit
+_ID_FRAME = np.array([1.0, 0, 0, 0, 0, 1.0, 0, 0, 0, 0, 1.0, 0])
+_MSR_DEFAULTS: dict[str, Any] = dict(vars(fri.FriMsr()))
+_STATE_OF = {SessionState.MON: fri.FRI_STATE_MON, SessionState.CMD: fri.FRI_STATE_CMD}
+
+
+def _f32(a: np.ndarray) -> np.ndarray:
+    """a rounded to float32 (what the wire carries), as a read-only float64 array."""
+    out = np.asarray(a, dtype=np.float32).astype(np.float64)
+    out.setflags(write=False)
+    return out
+
+
+class FriFrontend:
+    """The FRI box (module docstring). remote: (ip, port) the MSRs go to and the only accepted
+    source; bind_port: local UDP port on 127.0.0.1 (0: ephemeral); hold_after: consecutive
+    missing cycles before falling back (>= 1); perfect_cycles: PERFECT cycles before CMD;
+    lockstep: waits are not deadlines; mirror_tol [rad]; cycle_s: box cycle [s] (a multiple of
+    the 1 ms physics step)."""
+
+    name = "fri"
+
+    def __init__(
+        self,
+        plant: Plant,
+        link: LinkQuality,
+        *,
+        remote: tuple[str, int] = DEFAULT_REMOTE,
+        bind_port: int = 0,
+        hold_after: int = 2,
+        perfect_cycles: int = PERFECT_CYCLES,
+        lockstep: bool = False,
+        mirror_tol: float = MIRROR_TOL,
+        cycle_s: float = DT,
+    ) -> None:
+        if hold_after < 1 or perfect_cycles < 1:
+            raise ValueError("hold_after and perfect_cycles must be >= 1")
+        self.plant = plant
+        self.link = link
+        self.remote = remote
+        self.hold_after = hold_after
+        self.perfect_cycles = perfect_cycles
+        self.lockstep = lockstep
+        self.mirror_tol = mirror_tol
+        self.cycle_s = cycle_s
+        self.state = SessionState.MON
+        self.reason: str | None = None
+        self.error = ERR_NONE
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self._sock.bind(("127.0.0.1", bind_port))
+        except OSError:
+            self._sock.close()
+            raise
+        self._sock.setblocking(False)
+        self._buf = bytearray(2048)
+        # The box's model (nominal robot, no payload), on its own MjData.
+        self._m = plant.box_model
+        self._d = mujoco.MjData(self._m)
+        self._flange = self._m.body(FLANGE_BODY).id
+        self._jacp = np.zeros((3, self._m.nv))
+        self._jacr = np.zeros((3, self._m.nv))
+        self._mass = np.zeros((self._m.nv, self._m.nv))
+        self._grav = np.zeros(self._m.nv)
+        self._zero = np.zeros(N_JOINTS)
+        # Per-cycle values (set by publish).
+        self._msr_seq = 0
+        self._n_msr = 0
+        self._g = self._zero  # gravity as sent [Nm]
+        self._cmd_pos = self._zero  # cmdJntPos as sent [rad]
+        self._dq = self._zero
+        self._m_diag = self._zero
+        self._datagram = b""
+        self._cmd: fri.FriCmd | None = None
+        self._recv_ns = 0
+        # Session.
+        self._refl = 0
+        self._missing = 0
+        self._last_add = self._zero
+        self._flags: int | None = None
+        self._streak = 0
+        self._started = False
+        self._enter: int | None = None  # cmdFlags of a pending MON -> CMD
+        self._missed: deque[int] = deque(maxlen=64)
+        self._counts = {
+            "malformed": 0, "stale": 0, "late": 0, "foreign": 0, "mismatch": 0,
+            "send_errors": 0, "cmd_entries": 0, "fallbacks": 0,
+        }
+
+    @property
+    def port(self) -> int:
+        """The local UDP port the box sends from and receives on."""
+        return int(self._sock.getsockname()[1])
+
+    # --- measurement -------------------------------------------------------------------------
+
+    def _box_model(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(gravity (7,), jacobian (42,), mass matrix (49,), flange frame (12,)) at q."""
+        m, d = self._m, self._d
+        d.qpos[:] = q
+        d.qvel[:] = 0.0
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_makeM(m, d)
+        mujoco.mj_comVel(m, d)
+        mujoco.mj_rne(m, d, 0, self._grav)
+        mujoco.mj_jacBody(m, d, self._jacp, self._jacr, self._flange)
+        mujoco.mj_fullM(m, d, self._mass)
+        r = self._jacr
+        jac = np.concatenate([self._jacp.ravel(), r[2], r[1], r[0]])  # X Y Z RZ RY RX
+        frame = np.empty(12)
+        frame.reshape(3, 4)[:, :3] = d.xmat[self._flange].reshape(3, 3)
+        frame.reshape(3, 4)[:, 3] = d.xpos[self._flange]
+        return self._grav.copy(), jac, self._mass.ravel().copy(), frame
+
+    def prepare(self, seq: int) -> None:
+        p = self.plant
+        q, dq, tau_msr, tau_ext = p.measure()
+        g, jac, mass, frame = self._box_model(q)
+        self._msr_seq = seq & 0xFFFF
+        self._cmd = None
+        self._g = _f32(g)
+        self._cmd_pos = _f32(q)
+        self._dq = dq
+        self._m_diag = mass[:: N_JOINTS + 1]
+        link = self.link
+        msr = object.__new__(fri.FriMsr)  # all fields below are built with the right shapes
+        msr.__dict__.update(_MSR_DEFAULTS)
+        msr.__dict__.update(
+            send_seq=self._msr_seq,
+            refl_seq=self._refl,
+            timestamp=self._n_msr * self.cycle_s,
+            state=_STATE_OF[self.state],
+            quality=int(link.quality),
+            desired_msr_sample_time=self.cycle_s,
+            desired_cmd_sample_time=self.cycle_s,
+            answer_rate=link.answer_rate,
+            latency=link.latency_s,
+            jitter=link.jitter_s,
+            miss_rate=link.miss_rate,
+            miss_counter=link.miss_counter & 0xFFFFFFFF,
+            power=POWER_ON,
+            control=fri.FRI_CTRL_JNT_IMP,
+            error=self.error,
+            msr_jnt_pos=self._cmd_pos,
+            msr_cart_pos=frame,
+            cmd_jnt_pos=self._cmd_pos,
+            cmd_cart_pos=frame,
+            cmd_cart_pos_fri_offset=_ID_FRAME,
+            msr_jnt_trq=tau_msr,
+            est_ext_jnt_trq=tau_ext,
+            jacobian=jac,
+            mass_matrix=mass,
+            gravity=self._g,
+        )
+        self._datagram = fri.encode_msr(msr)
+        self._n_msr += 1
+
+    def send(self) -> int:
+        t = time.monotonic_ns()
+        try:
+            self._sock.sendto(self._datagram, self.remote)
+        except OSError:
+            self._counts["send_errors"] += 1
+        return t
+
+    # --- input -------------------------------------------------------------------------------
+
+    def wait_answer(self, seq: int, until_ns: int) -> int | None:
+        want = seq & 0xFFFF
+        sock, buf = self._sock, self._buf
+        while True:
+            if self._cmd is not None:
+                return self._recv_ns
+            remaining = until_ns - time.monotonic_ns()
+            if remaining > 0 and not select.select([sock], [], [], remaining * 1e-9)[0]:
+                continue  # woke up early or timed out: the loop re-checks the time
+            try:
+                n, addr = sock.recvfrom_into(buf)
+            except BlockingIOError:
+                if remaining <= 0:
+                    break
+                continue
+            except OSError:
+                self._counts["send_errors"] += 1  # e.g. an ICMP error reported on the socket
+                if remaining <= 0:
+                    break
+                continue
+            t = time.monotonic_ns()
+            self._accept(n, addr, want, t)
+        if not self.lockstep:
+            self._missed.append(want)
+        return None
+
+    def _accept(self, n: int, addr: Any, want: int, t: int) -> None:
+        if addr[:2] != self.remote:
+            self._counts["foreign"] += 1
+            return
+        try:
+            cmd = fri.decode_cmd(bytes(self._buf[:n]))
+        except fri.FriDecodeError:
+            self._counts["malformed"] += 1
+            return
+        if cmd.refl_seq != want or self._cmd is not None:
+            self._counts["stale"] += 1
+            if cmd.refl_seq in self._missed:
+                self._missed.remove(cmd.refl_seq)
+                self._counts["late"] += 1
+            return
+        self._cmd = cmd
+        self._recv_ns = t
+        self._refl = cmd.send_seq
+
+    # --- session -----------------------------------------------------------------------------
+
+    def _mirrors(self, cmd: fri.FriCmd) -> bool:
+        return bool(np.all(np.abs(cmd.jnt_pos - self._cmd_pos) <= self.mirror_tol))
+
+    def _torque(self, cmd: fri.FriCmd) -> np.ndarray:
+        """The commanded part of the joint-impedance torque (without the gravity model) [Nm]."""
+        tau = cmd.add_jnt_trq if cmd.cmd_flags & fri.FRI_CMD_JNTTRQ else self._zero
+        k = cmd.jnt_stiffness
+        if np.any(k != 0.0) or np.any(cmd.jnt_damping != 0.0):
+            d = 2.0 * cmd.jnt_damping * np.sqrt(np.maximum(k, 0.0) * self._m_diag)
+            tau = tau + k * (cmd.jnt_pos - self._cmd_pos) - d * self._dq
+        return tau
+
+    def _fall_back(self, reason: str, error: int = ERR_NONE) -> None:
+        self.state = SessionState.MON
+        self.reason = reason
+        self._streak = 0
+        self._counts["fallbacks"] += 1
+        if error and not self.error:
+            self.error = error
+        if not self.plant.stopped:
+            self.plant.stop(reason)
+
+    def decide(self, answered: bool) -> np.ndarray | None:
+        cmd = self._cmd if answered else None
+        quality = self.link.quality
+        if self.state == SessionState.CMD:
+            add, reason, error = None, None, ERR_NONE
+            if cmd is None:
+                self._missing += 1
+                if self._missing >= self.hold_after:
+                    reason = "commands lost"
+                else:
+                    add = self._last_add  # the last command once more
+            else:
+                self._missing = 0
+                if not self._mirrors(cmd):
+                    self._counts["mismatch"] += 1
+                    reason, error = "interpolation error: jntPos does not mirror", ERR_INTERPOLATION
+                elif cmd.cmd_flags != self._flags:
+                    reason, error = "cmdFlags changed in CMD", ERR_FLAGS
+                else:
+                    add = self._torque(cmd)
+            if reason is None and quality < Quality.OK:
+                reason = f"quality {quality.name}"
+            if reason is None and add is not None:
+                self._last_add = add
+                return self._g + add
+            self._fall_back(reason or "fallback", error)
+        # MON: the commanded torque is ignored.
+        mirrored = cmd is not None and self._mirrors(cmd)
+        if cmd is not None and not mirrored:
+            self._counts["mismatch"] += 1
+        ok = mirrored and quality == Quality.PERFECT and not self.error
+        self._streak = self._streak + 1 if ok and not self.plant.limit_exceeded else 0
+        if cmd is not None and self._streak >= self.perfect_cycles:
+            self._enter = cmd.cmd_flags
+        return self._zero if self._started else None
+
+    def after_step(self) -> None:
+        p = self.plant
+        if p.limit_exceeded and self.error != ERR_LIMIT and self.state == SessionState.CMD:
+            self._fall_back(p.violation or "limit", ERR_LIMIT)
+            self.error = ERR_LIMIT
+        if self._enter is not None:  # friStart: the next MSR reports CMD
+            self.state = SessionState.CMD
+            self._flags = self._enter
+            self._enter = None
+            self._missing = 0
+            self._streak = 0
+            self._last_add = self._zero
+            if p.stopped:
+                p.resume()
+            self._started = True
+            self._counts["cmd_entries"] += 1
+
+    def counters(self) -> dict[str, int]:
+        return {**self._counts, "error": self.error}
+
+    def close(self) -> None:
+        self._sock.close()

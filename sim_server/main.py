@@ -1,0 +1,218 @@
+"""``eava sim``: run the MuJoCo robot server as its own process (Zenoh or FRI front-end).
+
+    eava sim --scenario EXP|FILE [--frontend zenoh|fri] [--listen ENDPOINT]
+             [--remote HOST:PORT] [--bind PORT] [--lockstep] [--ideal] [--seed N]
+             [--duration S] [--robot ID] [--trace FILE] [--stats FILE] [--hold-after N]
+             [--perfect-cycles N] [--cycle-ms N] [--seq-start N]
+
+Also ``python -m sim_server.main ...``. When serving, one line ``eava sim: ready {json}`` goes
+to stderr (front-end, mode, listen endpoint, FRI bind address and remote). At exit (duration
+reached, SIGINT or SIGTERM) the summary JSON is printed to stdout as one line. Bad options exit
+with status 2 and a message naming the option.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import json
+import signal
+import socket
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from protocol import keys
+from protocol.robot import DT
+from sim_server.fri_front import DEFAULT_REMOTE, PERFECT_CYCLES, FriFrontend
+from sim_server.plant import Plant
+from sim_server.scenarios import ConfigError, load_scenario
+from sim_server.server import LinkQuality, SimServer
+
+PROG = "eava sim"
+
+
+class OptionError(ValueError):
+    """A bad command-line value; the message names the option."""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The ``eava sim`` options."""
+    p.add_argument("--scenario", required=True, metavar="EXP|FILE",
+                   help="exp1, exp2a, exp2b, exp3, or an experiment JSON file")
+    p.add_argument("--frontend", choices=("zenoh", "fri"), default="zenoh",
+                   help="wire to the controller (default zenoh)")
+    p.add_argument("--listen", default=None, metavar="ENDPOINT",
+                   help=f"zenoh listen endpoint (default {keys.SERVER_ENDPOINT}); with fri it "
+                        "carries the ground truth only, 'none' turns it off, and a busy default "
+                        "port only warns")
+    p.add_argument("--remote", default=None, metavar="HOST:PORT",
+                   help=f"fri: where MSRs go, the only accepted source (default "
+                        f"{DEFAULT_REMOTE[0]}:{DEFAULT_REMOTE[1]})")
+    p.add_argument("--bind", type=int, default=0, metavar="PORT",
+                   help="fri: local UDP port on 127.0.0.1 (default 0: ephemeral)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="step only when the answer to the last measurement has arrived")
+    p.add_argument("--ideal", action="store_true", help="no friction, rotor inertia or noise")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="measurement-noise seed")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="end after S simulated seconds (default: run until SIGINT/SIGTERM)")
+    p.add_argument("--robot", default=keys.DEFAULT_ROBOT, metavar="ID",
+                   help=f"robot id in the zenoh keys (default {keys.DEFAULT_ROBOT})")
+    p.add_argument("--trace", type=Path, default=None, metavar="FILE",
+                   help="write per-cycle t, q, dq, tau, tau_ext, rtt to this .npz at exit")
+    p.add_argument("--stats", type=Path, default=None, metavar="FILE",
+                   help="also write the exit summary JSON to this file")
+    p.add_argument("--hold-after", type=int, default=2, metavar="N",
+                   help="hold (and go to MON) at the N-th consecutive missing command (default 2)")
+    p.add_argument("--perfect-cycles", type=int, default=PERFECT_CYCLES, metavar="N",
+                   help=f"fri: PERFECT cycles in MON before CMD (default {PERFECT_CYCLES})")
+    p.add_argument("--cycle-ms", type=int, default=1, metavar="N",
+                   help="box cycle [ms], 1..100 (default 1); each cycle's torque is held over "
+                        "N 1-ms physics steps")
+    p.add_argument("--seq-start", type=int, default=0, metavar="N",
+                   help="first sequence number (fri: 0..65535, wraps at 16 bits)")
+
+
+def _remote(text: str | None) -> tuple[str, int]:
+    if text is None:
+        return DEFAULT_REMOTE
+    host, sep, port_text = text.rpartition(":")
+    if not sep or not host or not port_text.isdigit() or not 0 < int(port_text) < 65536:
+        raise OptionError(f"--remote: {text!r} is not HOST:PORT with a port in 1..65535")
+    try:
+        ip = socket.gethostbyname(host)
+    except OSError as e:
+        raise OptionError(f"--remote: cannot resolve {host!r} ({e})") from e
+    if not ipaddress.ip_address(ip).is_loopback:
+        print(f"{PROG}: warning: --remote {text} is not a loopback address", file=sys.stderr)
+    return ip, int(port_text)
+
+
+def _check(args: argparse.Namespace) -> tuple[str, int] | None:
+    """Validate the options; the FRI remote (None for zenoh). OptionError names the option."""
+    if args.duration is not None and not (args.duration > 0 and np.isfinite(args.duration)):
+        raise OptionError(f"--duration: must be a number > 0 [s], got {args.duration}")
+    if args.hold_after < 1:
+        raise OptionError(f"--hold-after: must be >= 1, got {args.hold_after}")
+    if args.perfect_cycles < 1:
+        raise OptionError(f"--perfect-cycles: must be >= 1, got {args.perfect_cycles}")
+    if not 1 <= args.cycle_ms <= 100:
+        raise OptionError(f"--cycle-ms: must be in 1..100 [ms], got {args.cycle_ms}")
+    if args.seed < 0:
+        raise OptionError(f"--seed: must be >= 0, got {args.seed}")
+    if not 0 <= args.bind < 65536:
+        raise OptionError(f"--bind: must be a port in 0..65535, got {args.bind}")
+    limit = 0xFFFF if args.frontend == "fri" else (1 << 62)
+    if not 0 <= args.seq_start <= limit:
+        raise OptionError(f"--seq-start: must be in 0..{limit}, got {args.seq_start}")
+    try:
+        keys.state_key(args.robot)
+    except ValueError as e:
+        raise OptionError(f"--robot: {e}") from e
+    if args.listen is not None and args.listen != "none" and "/" not in args.listen:
+        raise OptionError(f"--listen: {args.listen!r} is not an endpoint like tcp/HOST:PORT")
+    if args.listen == "none" and args.frontend != "fri":
+        raise OptionError("--listen: 'none' only with --frontend fri")
+    if args.frontend != "fri":
+        for opt, given in (("--remote", args.remote is not None), ("--bind", args.bind != 0),
+                           ("--perfect-cycles", args.perfect_cycles != PERFECT_CYCLES)):
+            if given:
+                raise OptionError(f"{opt}: only with --frontend fri")
+        return None
+    return _remote(args.remote)
+
+
+def main(args: argparse.Namespace) -> int:
+    """Run the server until the duration or a signal; print the summary. 0 on success, 2 for
+    bad options."""
+    from sim_server.zenoh_front import TruthPublisher, ZenohFrontend, open_session
+
+    try:
+        remote = _check(args)
+        scenario = load_scenario(args.scenario)
+    except OptionError as e:
+        print(f"{PROG}: {e}", file=sys.stderr)
+        return 2
+    except ConfigError as e:
+        print(f"{PROG}: --scenario: {e}", file=sys.stderr)
+        return 2
+    cfg = scenario.plant_cfg.ideal() if args.ideal else scenario.plant_cfg
+    plant = Plant(cfg, seed=args.seed, q0=np.array(scenario.q_init))
+    link = LinkQuality(period_ns=args.cycle_ms * 1_000_000, timing=not args.lockstep)
+    session: Any = None
+    listen = keys.SERVER_ENDPOINT if args.listen is None else args.listen
+    if listen != "none":
+        try:
+            session = open_session(listen)
+        except ValueError as e:
+            if remote is None or args.listen is not None:
+                print(f"{PROG}: --listen: {e}", file=sys.stderr)
+                return 2
+            print(f"{PROG}: warning: no ground truth on zenoh ({e})", file=sys.stderr)
+            listen = "none"
+    frontend: Any = None
+    truth: TruthPublisher | None = None
+    try:
+        if session is not None:
+            truth = TruthPublisher(session, plant, args.robot)
+        ready: dict[str, Any] = {
+            "frontend": args.frontend, "mode": "lockstep" if args.lockstep else "realtime",
+            "scenario": scenario.name, "listen": listen, "robot": args.robot,
+        }
+        if remote is None:
+            frontend = ZenohFrontend(session, plant, link, robot=args.robot,
+                                     hold_after=args.hold_after, lockstep=args.lockstep)
+        else:
+            try:
+                frontend = FriFrontend(plant, link, remote=remote, bind_port=args.bind,
+                                       hold_after=args.hold_after,
+                                       perfect_cycles=args.perfect_cycles,
+                                       lockstep=args.lockstep, cycle_s=args.cycle_ms * DT)
+            except OSError as e:
+                print(f"{PROG}: --bind: cannot bind 127.0.0.1:{args.bind} ({e})", file=sys.stderr)
+                return 2
+            ready.update(fri_bind=f"127.0.0.1:{frontend.port}", remote=f"{remote[0]}:{remote[1]}")
+        return _serve(args, plant, frontend, link, truth, ready, scenario.name)
+    finally:
+        if frontend is not None:
+            frontend.close()
+        if truth is not None:
+            truth.close()
+        if session is not None:
+            session.close()
+
+
+def _serve(args: argparse.Namespace, plant: Plant, frontend: Any, link: LinkQuality,
+           truth: Any, ready: dict[str, Any], name: str) -> int:
+    """Run the loop with SIGINT/SIGTERM ending it; print and write the summary."""
+    server = SimServer(plant, frontend, link, lockstep=args.lockstep, duration_s=args.duration,
+                       truth=truth, trace=args.trace is not None, seq_start=args.seq_start,
+                       cycle_steps=args.cycle_ms)
+    previous = {s: signal.signal(s, lambda *_: server.request_stop())
+                for s in (signal.SIGINT, signal.SIGTERM)}
+    print(f"{PROG}: ready {json.dumps(ready)}", file=sys.stderr, flush=True)
+    try:
+        summary = server.run()
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    summary["scenario"] = name
+    if args.trace is not None:
+        server.write_trace(args.trace)
+    print(json.dumps(summary), flush=True)
+    if args.stats is not None:
+        args.stats.write_text(json.dumps(summary, indent=2) + "\n")
+    return 0
+
+
+def _entry(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return main(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(_entry())

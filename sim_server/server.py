@@ -1,0 +1,396 @@
+"""The robot server's cycle loop: the simulated box is the clock master.
+
+Each cycle the server publishes one measurement through its front-end (Zenoh or FRI), waits for
+the answer, lets the front-end's session logic pick the torque, and steps the plant 1 ms:
+
+- real time: cycles on a 1 kHz absolute-deadline grid (``sim_server.clock``); the answer to a
+  cycle must arrive before the next cycle's deadline, otherwise the cycle is *missing* (the
+  front-end repeats the last command, then holds) and an answer arriving later is *late*
+  (counted and dropped).
+- lockstep: a cycle ends only when its answer has arrived, so runs are deterministic and as fast
+  as the controller answers; the server never advances time without a command. Waiting, it
+  re-sends the current measurement every 20 ms until the first answer (a controller that starts
+  later is served), every 1 s after that (a restarted controller is served); the ground truth
+  is re-sent with it.
+
+Physics starts with the first commanded cycle: before it the plant is not stepped (the arm rests
+at its initial pose, plant time stays 0) although measurements flow, so a run's motion and its
+scheduled disturbances start at t = 0 as in the in-process run. ``--duration S`` counts physics
+steps (S / DT of them) in both modes. The cycle is 1 ms unless ``cycle_steps`` > 1 (FRI allows
+1-100 ms): then each cycle's torque is held over that many 1 ms steps.
+
+Link quality (``LinkQuality``) is derived per cycle over a sliding window of the last
+``QUALITY_WINDOW`` cycles from the answer rate, the mean round trip (latency) and its standard
+deviation (jitter), with period T:
+
+    PERFECT       miss rate <= 1 %   and latency <= 0.5 T and jitter <= 0.25 T
+    OK            miss rate <= 5 %   and latency <= 0.8 T and jitter <= 0.5 T
+    BAD           miss rate <= 20 %
+    UNACCEPTABLE  otherwise, or no answer in the window (also before the first cycle)
+
+In lockstep there are no misses and timing does not count (determinism), so quality is PERFECT
+once answers flow.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from protocol.messages import Quality, SessionState
+from protocol.robot import DT, N_JOINTS
+from sim_server.clock import PERIOD_NS, Clock
+from sim_server.plant import Plant
+
+QUALITY_WINDOW = 100  # cycles in the link-quality window
+REPUBLISH_FIRST_NS = 20_000_000  # lockstep: re-send period until the first answer [ns]
+REPUBLISH_NS = 1_000_000_000  # lockstep: re-send period after that [ns]
+_POLL_NS = 20_000_000  # lockstep: how often a wait checks for a stop request [ns]
+# Quality thresholds: (quality, max miss rate, max latency / T, max jitter / T).
+QUALITY_THRESHOLDS = (
+    (Quality.PERFECT, 0.01, 0.5, 0.25),
+    (Quality.OK, 0.05, 0.8, 0.5),
+    (Quality.BAD, 0.20, math.inf, math.inf),
+)
+
+
+class LinkQuality:
+    """Sliding-window link statistics and quality. window: cycles; period_ns: cycle [ns];
+    timing: let latency and jitter count (False in lockstep). O(1) per cycle (integer sums)."""
+
+    def __init__(
+        self, window: int = QUALITY_WINDOW, period_ns: int = PERIOD_NS, *, timing: bool = True
+    ) -> None:
+        if window < 1:
+            raise ValueError(f"LinkQuality.window: must be >= 1, got {window}")
+        self.window = window
+        self.period_ns = period_ns
+        self.timing = timing
+        self._ring: deque[int] = deque()  # rtt [ns] per cycle, -1 for a miss
+        self._answered = 0
+        self._sum = 0
+        self._sum2 = 0
+        self.miss_counter = 0  # misses since start
+        self.quality = Quality.UNACCEPTABLE
+
+    def record(self, answered: bool, rtt_ns: int) -> Quality:
+        """Add one cycle (answered in time with round trip rtt_ns [ns], or missed); return the
+        quality over the window."""
+        r = int(rtt_ns) if answered else -1
+        self._ring.append(r)
+        if r >= 0:
+            self._answered += 1
+            self._sum += r
+            self._sum2 += r * r
+        else:
+            self.miss_counter += 1
+        if len(self._ring) > self.window:
+            old = self._ring.popleft()
+            if old >= 0:
+                self._answered -= 1
+                self._sum -= old
+                self._sum2 -= old * old
+        self.quality = self._classify()
+        return self.quality
+
+    @property
+    def answer_rate(self) -> float:
+        """Answered share of the window's cycles (0 when empty)."""
+        return self._answered / len(self._ring) if self._ring else 0.0
+
+    @property
+    def miss_rate(self) -> float:
+        """Missed share of the window's cycles (1 when empty)."""
+        return 1.0 - self.answer_rate if self._ring else 1.0
+
+    @property
+    def latency_s(self) -> float:
+        """Mean round trip of the window's answered cycles [s] (0 when none)."""
+        return self._sum / self._answered * 1e-9 if self._answered else 0.0
+
+    @property
+    def jitter_s(self) -> float:
+        """Standard deviation of the window's round trips [s] (0 when fewer than two)."""
+        n = self._answered
+        if n < 2:
+            return 0.0
+        var = (self._sum2 - self._sum * self._sum / n) / n
+        return math.sqrt(max(var, 0.0)) * 1e-9
+
+    def _classify(self) -> Quality:
+        if self._answered == 0:
+            return Quality.UNACCEPTABLE
+        miss = self.miss_rate
+        t = self.period_ns * 1e-9
+        lat, jit = (self.latency_s / t, self.jitter_s / t) if self.timing else (0.0, 0.0)
+        for quality, max_miss, max_lat, max_jit in QUALITY_THRESHOLDS:
+            if miss <= max_miss and lat <= max_lat and jit <= max_jit:
+                return quality
+        return Quality.UNACCEPTABLE
+
+
+class Frontend(Protocol):
+    """One wire to the controller plus its session logic (``zenoh_front``, ``fri_front``)."""
+
+    name: str
+    state: SessionState  # session state the next measurement reports
+    reason: str | None  # why the session last fell back or held (None: never)
+
+    def prepare(self, seq: int) -> None:
+        """Build the measurement of cycle ``seq`` from the plant's current state (not sent)."""
+        ...
+
+    def send(self) -> int:
+        """Send the prepared measurement (again, for a lockstep re-send); return the send time
+        [ns, time.monotonic_ns]."""
+        ...
+
+    def wait_answer(self, seq: int, until_ns: int) -> int | None:
+        """Block until the answer to cycle ``seq`` arrives (return its arrival time [ns]) or until
+        ``until_ns`` [ns, monotonic] (return None). Other input is counted and dropped."""
+        ...
+
+    def decide(self, answered: bool) -> np.ndarray | None:
+        """Session logic at the end of a cycle: the torque for ``Plant.step`` [Nm], or None when
+        physics does not advance this cycle. May stop the plant (hold)."""
+        ...
+
+    def after_step(self) -> None:
+        """Session logic after the plant stepped (limit checks, state transitions)."""
+        ...
+
+    def counters(self) -> dict[str, int]:
+        """Input counters: malformed, stale, late, and front-end specific ones."""
+        ...
+
+    def close(self) -> None: ...
+
+
+TruthSink = Callable[[int, SessionState], None]  # (seq, session state) → publish ground truth
+
+_TRACE_VECTORS = ("q", "dq", "tau", "tau_ext")
+_TRACE_SCALARS = (("seq", np.int64), ("t", np.float64), ("rtt_ns", np.int64),
+                  ("state", np.int8), ("quality", np.int8), ("stepped", np.bool_))
+_CHUNK = 16_384
+
+
+class _Recorder:
+    """Per-cycle rows in preallocated chunks: rtt always (for the statistics), the rest only
+    when ``trace``."""
+
+    def __init__(self, trace: bool) -> None:
+        self.trace = trace
+        self.n = 0
+        self._chunks: list[dict[str, np.ndarray]] = []
+
+    def _new_chunk(self) -> dict[str, np.ndarray]:
+        c: dict[str, np.ndarray] = {"rtt_ns": np.empty(_CHUNK, np.int64)}
+        if self.trace:
+            c.update({k: np.empty(_CHUNK, dt) for k, dt in _TRACE_SCALARS})
+            c.update({k: np.empty((_CHUNK, N_JOINTS)) for k in _TRACE_VECTORS})
+        return c
+
+    def row(self, rtt_ns: int) -> tuple[dict[str, np.ndarray], int]:
+        """(chunk, index) of a new row with its rtt set; the caller fills the trace columns."""
+        i = self.n % _CHUNK
+        if i == 0:
+            self._chunks.append(self._new_chunk())
+        c = self._chunks[-1]
+        c["rtt_ns"][i] = rtt_ns
+        self.n += 1
+        return c, i
+
+    def column(self, name: str) -> np.ndarray:
+        """One column over all rows."""
+        if not self._chunks:
+            return np.empty((0, N_JOINTS) if name in _TRACE_VECTORS else 0)
+        last = self.n - (len(self._chunks) - 1) * _CHUNK
+        parts = [c[name] for c in self._chunks[:-1]] + [self._chunks[-1][name][:last]]
+        return np.concatenate(parts)
+
+
+class SimServer:
+    """The cycle loop. plant: the simulated robot; frontend: wire + session logic; link: the
+    quality estimator the front-end reads; lockstep: see the module docstring; duration_s:
+    end after this many physics seconds (None: until ``request_stop``); truth: ground-truth
+    sink called once per cycle; trace: keep per-cycle rows for ``write_trace``; seq_start: the
+    first cycle's sequence number; cycle_steps: physics steps per cycle (the box cycle is
+    cycle_steps * DT; the cycle's torque is held over its steps)."""
+
+    def __init__(
+        self,
+        plant: Plant,
+        frontend: Frontend,
+        link: LinkQuality,
+        *,
+        lockstep: bool = False,
+        duration_s: float | None = None,
+        truth: TruthSink | None = None,
+        trace: bool = False,
+        seq_start: int = 0,
+        cycle_steps: int = 1,
+    ) -> None:
+        if cycle_steps < 1:
+            raise ValueError(f"SimServer.cycle_steps: must be >= 1, got {cycle_steps}")
+        self.plant = plant
+        self.frontend = frontend
+        self.link = link
+        self.lockstep = lockstep
+        self.n_steps = None if duration_s is None else max(1, round(duration_s / DT))
+        self.truth = truth
+        self.seq = seq_start
+        self.cycle_steps = cycle_steps
+        self.cycles = 0  # measurements published (one per cycle; re-sends not counted)
+        self.steps = 0  # physics steps
+        self.commands = 0  # answers in time (lockstep: all answers)
+        self.missed = 0  # cycles without an answer in time, after the first answer
+        self.republished = 0  # lockstep re-sends
+        self.held_cycles = 0  # physics steps taken while the plant held (cycles at 1 ms)
+        self.clock: Clock | None = None
+        self.wall_s = 0.0
+        self.cpu_s = 0.0
+        self._rec = _Recorder(trace)
+        self._stop = False
+        self._served = False
+
+    def request_stop(self) -> None:
+        """Ask the loop to end after the current cycle (signal-handler safe)."""
+        self._stop = True
+
+    def _done(self) -> bool:
+        return self._stop or (self.n_steps is not None and self.plant.tick >= self.n_steps)
+
+    def run(self) -> dict[str, Any]:
+        """Serve cycles until the duration is reached or a stop is requested; the summary."""
+        fe, p, rec = self.frontend, self.plant, self._rec
+        t_wall = time.monotonic()
+        clock = None if self.lockstep else Clock(PERIOD_NS * self.cycle_steps)
+        cpu = time.process_time()
+        self.clock = clock
+        try:
+            while not self._done():
+                seq = self.seq
+                if rec.trace:
+                    q_pub, dq_pub, t_pub = p.q, p.dq, p.t
+                state_pub, quality_pub = fe.state, self.link.quality
+                fe.prepare(seq)  # the heavy work before the deadline: only the send is on it
+                if self.truth is not None:
+                    self.truth(seq, state_pub)
+                if clock is not None:
+                    clock.wait()
+                sent = fe.send()
+                self.cycles += 1
+                if clock is None:
+                    recv, sent = self._wait_lockstep(seq, sent)
+                    if recv is None:
+                        break  # stop requested while waiting
+                else:
+                    recv = fe.wait_answer(seq, clock.next_ns)
+                answered = recv is not None
+                rtt = recv - sent if recv is not None else -1
+                if answered:
+                    self._served = True
+                    self.commands += 1
+                elif self._served:
+                    self.missed += 1
+                self.link.record(answered, rtt)
+                tau = fe.decide(answered)
+                if tau is not None:
+                    n = self.cycle_steps
+                    if self.n_steps is not None:
+                        n = min(n, self.n_steps - p.tick)
+                    for _ in range(n):
+                        p.step(tau)
+                        self.held_cycles += p.stopped
+                    self.steps += n
+                fe.after_step()
+                c, i = rec.row(rtt)
+                if rec.trace:
+                    c["seq"][i], c["t"][i], c["rtt_ns"][i] = seq, t_pub, rtt
+                    c["state"][i], c["quality"][i] = int(state_pub), int(quality_pub)
+                    c["stepped"][i] = tau is not None
+                    c["q"][i], c["dq"][i] = q_pub, dq_pub
+                    if tau is not None:
+                        _, _, c["tau"][i], c["tau_ext"][i] = p.measure()
+                    else:
+                        c["tau"][i] = np.nan
+                        c["tau_ext"][i] = np.nan
+                self.seq = seq + 1
+        finally:
+            self.wall_s = time.monotonic() - t_wall
+            self.cpu_s = time.process_time() - cpu
+        return self.summary()
+
+    def _wait_lockstep(self, seq: int, sent: int) -> tuple[int | None, int]:
+        """(arrival time or None if a stop was requested, send time of the last (re-)send)."""
+        fe = self.frontend
+        period = REPUBLISH_NS if self._served else REPUBLISH_FIRST_NS
+        resend_at = sent + period
+        while not self._stop:
+            now = time.monotonic_ns()
+            recv = fe.wait_answer(seq, min(resend_at, now + _POLL_NS))
+            if recv is not None:
+                return recv, sent
+            if time.monotonic_ns() >= resend_at:
+                sent = fe.send()
+                if self.truth is not None:
+                    self.truth(seq, fe.state)
+                self.republished += 1
+                resend_at = sent + period
+        return None, sent
+
+    def summary(self) -> dict[str, Any]:
+        """The exit summary (JSON-ready)."""
+        p, fe = self.plant, self.frontend
+        rtt = self._rec.column("rtt_ns")
+        rtt = rtt[rtt >= 0] * 1e-3
+        pct = np.percentile(rtt, (50.0, 99.0)) if rtt.size else (math.nan, math.nan)
+        out: dict[str, Any] = {
+            "frontend": fe.name,
+            "mode": "lockstep" if self.lockstep else "realtime",
+            "cycles": self.cycles,
+            "steps": self.steps,
+            "t_s": round(p.t, 9),
+            "commands": self.commands,
+            "missed": self.missed,
+            **fe.counters(),
+            "republished": self.republished,
+            "held_cycles": self.held_cycles,
+            "rtt_p50_us": _num(pct[0]),
+            "rtt_p99_us": _num(pct[1]),
+            "rtt_max_us": _num(rtt.max()) if rtt.size else None,
+            "clock_late": self.clock.late if self.clock else 0,
+            "clock_missed": self.clock.missed if self.clock else 0,
+            "stopped": bool(p.stopped),
+            "limit_exceeded": bool(p.limit_exceeded),
+            "violation": p.violation,
+            "reason": fe.reason,
+            "state": fe.state.name,
+            "quality": self.link.quality.name,
+            "wall_s": round(self.wall_s, 3),
+            "cpu_s": round(self.cpu_s, 3),
+            "cycles_per_s": round(self.cycles / self.wall_s, 1) if self.wall_s > 0 else None,
+        }
+        return out
+
+    def write_trace(self, path: str | Path) -> None:
+        """Per-cycle rows to an .npz: seq, t [s], q [rad], dq [rad/s] (true, as published),
+        tau [Nm] (applied in the step after; NaN without a step), tau_ext [Nm], rtt_ns (-1:
+        no answer in time), state, quality, stepped."""
+        if not self._rec.trace:
+            raise ValueError("write_trace: the server was built with trace=False")
+        cols = [k for k, _ in _TRACE_SCALARS] + list(_TRACE_VECTORS)
+        arrays: dict[str, Any] = {k: self._rec.column(k) for k in cols}
+        np.savez(path, **arrays)
+
+
+def _num(x: float) -> float | None:
+    """A JSON-safe float rounded to 0.1 (None for NaN)."""
+    x = float(x)
+    return None if math.isnan(x) else round(x, 1)
