@@ -3,7 +3,9 @@
 Deadlines sit on the grid ``start + k * period`` (``next += period``, never ``now + period``), so a
 late cycle does not shift the ones after it. ``wait()`` sleeps until ``spin_ns`` before the
 deadline, then spins on the clock for the rest: ``time.sleep`` on Linux wakes up 50-100 us late,
-spinning the last ~150 us hits the deadline within a few microseconds.
+spinning the last ~150 us hits the deadline within a few microseconds. (Virtual machines wake up
+later, 200-400 us measured on a firecracker VM; a longer spin would take the CPU the controller
+needs on a 2-core machine, so the spin stays fixed and such cycles count as late.)
 
 Counters: ``late`` counts waits that found their deadline passed by more than ``late_ns``;
 ``missed`` counts grid deadlines skipped (the cycle ran a whole period late, or so late that less
@@ -88,3 +90,4 @@ class Clock:
         self.missed += skipped
         self.next_ns = nxt
         return lateness
+

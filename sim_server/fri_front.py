@@ -75,7 +75,7 @@ class FriFrontend:
     """The FRI box (module docstring). remote: (ip, port) the MSRs go to and the only accepted
     source; bind_port: local UDP port on 127.0.0.1 (0: ephemeral); hold_after: consecutive
     missing cycles before falling back (>= 1); perfect_cycles: PERFECT cycles before CMD;
-    lockstep: waits are not deadlines; mirror_tol [rad]; cycle_s: box cycle [s] (a multiple of
+    mirror_tol [rad]; cycle_s: box cycle [s] (a multiple of
     the 1 ms physics step)."""
 
     name = "fri"
@@ -89,7 +89,6 @@ class FriFrontend:
         bind_port: int = 0,
         hold_after: int = 2,
         perfect_cycles: int = PERFECT_CYCLES,
-        lockstep: bool = False,
         mirror_tol: float = MIRROR_TOL,
         cycle_s: float = DT,
     ) -> None:
@@ -100,7 +99,6 @@ class FriFrontend:
         self.remote = remote
         self.hold_after = hold_after
         self.perfect_cycles = perfect_cycles
-        self.lockstep = lockstep
         self.mirror_tol = mirror_tol
         self.cycle_s = cycle_s
         self.state = SessionState.MON
@@ -228,29 +226,31 @@ class FriFrontend:
 
     def wait_answer(self, seq: int, until_ns: int) -> int | None:
         want = seq & 0xFFFF
-        sock, buf = self._sock, self._buf
-        while True:
-            if self._cmd is not None:
-                return self._recv_ns
+        sock = self._sock
+        while self._cmd is None:
             remaining = until_ns - time.monotonic_ns()
-            if remaining > 0 and not select.select([sock], [], [], remaining * 1e-9)[0]:
-                continue  # woke up early or timed out: the loop re-checks the time
-            try:
-                n, addr = sock.recvfrom_into(buf)
-            except BlockingIOError:
-                if remaining <= 0:
-                    break
-                continue
-            except OSError:
-                self._counts["send_errors"] += 1  # e.g. an ICMP error reported on the socket
-                if remaining <= 0:
-                    break
-                continue
-            t = time.monotonic_ns()
-            self._accept(n, addr, want, t)
-        if not self.lockstep:
-            self._missed.append(want)
-        return None
+            if remaining <= 0:
+                while self._read_one(want) and self._cmd is None:
+                    pass  # what has arrived by now still counts
+                break
+            if select.select([sock], [], [], remaining * 1e-9)[0]:
+                self._read_one(want)
+        return self._recv_ns if self._cmd is not None else None
+
+    def missed(self, seq: int) -> None:
+        self._missed.append(seq & 0xFFFF)
+
+    def _read_one(self, want: int) -> bool:
+        """Read and handle one datagram if one is waiting; whether one was."""
+        try:
+            n, addr = self._sock.recvfrom_into(self._buf)
+        except BlockingIOError:
+            return False
+        except OSError:
+            self._counts["send_errors"] += 1  # e.g. an ICMP error reported on the socket
+            return False
+        self._accept(n, addr, want, time.monotonic_ns())
+        return True
 
     def _accept(self, n: int, addr: Any, want: int, t: int) -> None:
         if addr[:2] != self.remote:

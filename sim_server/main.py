@@ -164,13 +164,13 @@ def main(args: argparse.Namespace) -> int:
         }
         if remote is None:
             frontend = ZenohFrontend(session, plant, link, robot=args.robot,
-                                     hold_after=args.hold_after, lockstep=args.lockstep)
+                                     hold_after=args.hold_after)
         else:
             try:
                 frontend = FriFrontend(plant, link, remote=remote, bind_port=args.bind,
                                        hold_after=args.hold_after,
                                        perfect_cycles=args.perfect_cycles,
-                                       lockstep=args.lockstep, cycle_s=args.cycle_ms * DT)
+                                       cycle_s=args.cycle_ms * DT)
             except OSError as e:
                 print(f"{PROG}: --bind: cannot bind 127.0.0.1:{args.bind} ({e})", file=sys.stderr)
                 return 2

@@ -4,9 +4,10 @@ Each cycle the server publishes one measurement through its front-end (Zenoh or 
 the answer, lets the front-end's session logic pick the torque, and steps the plant 1 ms:
 
 - real time: cycles on a 1 kHz absolute-deadline grid (``sim_server.clock``); the answer to a
-  cycle must arrive before the next cycle's deadline, otherwise the cycle is *missing* (the
-  front-end repeats the last command, then holds) and an answer arriving later is *late*
-  (counted and dropped).
+  cycle is due ``ANSWER_GUARD_NS`` (0.15 ms, at most a quarter cycle) before the next cycle
+  starts, the time the box needs to step and prepare the next measurement. Otherwise the cycle
+  is *missing* (the front-end repeats the last command, then holds) and an answer arriving later
+  is *late* (counted and dropped).
 - lockstep: a cycle ends only when its answer has arrived, so runs are deterministic and as fast
   as the controller answers; the server never advances time without a command. Waiting, it
   re-sends the current measurement every 20 ms until the first answer (a controller that starts
@@ -49,6 +50,7 @@ from sim_server.clock import PERIOD_NS, Clock
 from sim_server.plant import Plant
 
 QUALITY_WINDOW = 100  # cycles in the link-quality window
+ANSWER_GUARD_NS = 150_000  # real time: answers are due this long before the next cycle [ns]
 REPUBLISH_FIRST_NS = 20_000_000  # lockstep: re-send period until the first answer [ns]
 REPUBLISH_NS = 1_000_000_000  # lockstep: re-send period after that [ns]
 _POLL_NS = 20_000_000  # lockstep: how often a wait checks for a stop request [ns]
@@ -153,7 +155,12 @@ class Frontend(Protocol):
 
     def wait_answer(self, seq: int, until_ns: int) -> int | None:
         """Block until the answer to cycle ``seq`` arrives (return its arrival time [ns]) or until
-        ``until_ns`` [ns, monotonic] (return None). Other input is counted and dropped."""
+        ``until_ns`` [ns, monotonic] (return None; a past ``until_ns`` polls). Other input is
+        counted and dropped."""
+        ...
+
+    def missed(self, seq: int) -> None:
+        """Cycle ``seq`` got no answer in time (real time): a later answer to it is late."""
         ...
 
     def decide(self, answered: bool) -> np.ndarray | None:
@@ -271,6 +278,7 @@ class SimServer:
         fe, p, rec = self.frontend, self.plant, self._rec
         t_wall = time.monotonic()
         clock = None if self.lockstep else Clock(PERIOD_NS * self.cycle_steps)
+        guard = min(ANSWER_GUARD_NS, PERIOD_NS * self.cycle_steps // 4)
         cpu = time.process_time()
         self.clock = clock
         try:
@@ -291,7 +299,7 @@ class SimServer:
                     if recv is None:
                         break  # stop requested while waiting
                 else:
-                    recv = fe.wait_answer(seq, clock.next_ns)
+                    recv = self._wait_realtime(seq, clock.next_ns - guard)
                 answered = recv is not None
                 rtt = recv - sent if recv is not None else -1
                 if answered:
@@ -326,6 +334,15 @@ class SimServer:
             self.wall_s = time.monotonic() - t_wall
             self.cpu_s = time.process_time() - cpu
         return self.summary()
+
+    def _wait_realtime(self, seq: int, due_ns: int) -> int | None:
+        """Arrival time of the answer to ``seq`` if it came by ``due_ns`` [ns], else None (the
+        cycle is missing). A blocking wait: no spinning, which on a 2-core machine would take
+        the CPU the controller needs to answer."""
+        recv = self.frontend.wait_answer(seq, due_ns)
+        if recv is None:
+            self.frontend.missed(seq)
+        return recv
 
     def _wait_lockstep(self, seq: int, sent: int) -> tuple[int | None, int]:
         """(arrival time or None if a stop was requested, send time of the last (re-)send)."""

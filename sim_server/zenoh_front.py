@@ -89,7 +89,7 @@ class TruthPublisher:
 
 class ZenohFrontend:
     """The Zenoh wire and its session logic (module docstring). hold_after: consecutive missing
-    cycles before the hold (>= 1); lockstep: waits are not deadlines (no misses)."""
+    cycles before the hold (>= 1)."""
 
     name = "zenoh"
 
@@ -101,14 +101,12 @@ class ZenohFrontend:
         *,
         robot: str = keys.DEFAULT_ROBOT,
         hold_after: int = 2,
-        lockstep: bool = False,
     ) -> None:
         if hold_after < 1:
             raise ValueError(f"hold_after: must be >= 1, got {hold_after}")
         self.plant = plant
         self.link = link
         self.hold_after = hold_after
-        self.lockstep = lockstep
         self.state = SessionState.CMD
         self.reason: str | None = None
         self._zero = np.zeros(N_JOINTS)
@@ -139,8 +137,8 @@ class ZenohFrontend:
             return
         with self._cond:
             if cmd.state_seq == self._waiting and self._answer is None:
-                self._answer = cmd
                 self._recv_ns = t
+                self._answer = cmd
                 self._cond.notify()
                 return
             self._counts["stale"] += 1
@@ -181,14 +179,19 @@ class ZenohFrontend:
             while self._answer is None:
                 remaining = until_ns - time.monotonic_ns()
                 if remaining <= 0:
-                    break
+                    return None
                 self._cond.wait(remaining * 1e-9)
-            if self._answer is not None:
-                return self._recv_ns
-            if not self.lockstep:  # the deadline passed: later answers to seq are late
-                self._waiting = None
+            return self._recv_ns
+
+    def missed(self, seq: int) -> None:
+        with self._cond:
+            self._waiting = None  # later answers to seq are late
+            if self._answer is not None:  # it came in just after the deadline
+                self._answer = None
+                self._counts["stale"] += 1
+                self._counts["late"] += 1
+            else:
                 self._missed.append(seq)
-            return None
 
     def decide(self, answered: bool) -> np.ndarray | None:
         p = self.plant
