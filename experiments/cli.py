@@ -125,6 +125,10 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in ("sim", "daemon"):
+        # 1 kHz processes: hand the GIL over within ~50 us rather than the default 5 ms, so a
+        # Zenoh or socket thread that has a message is not held up by the main thread
+        sys.setswitchinterval(5e-5)
     parser = build_parser(argv)
     args = parser.parse_args(argv)
     from daemon.errors import ConfigError

@@ -107,7 +107,8 @@ def run_over_transport(
         d_args += ["--endpoint", f"zenoh://tcp/127.0.0.1:{port}"]
     else:
         port = free_port(socket.SOCK_DGRAM)
-        sim_args += ["--frontend", "fri", "--remote", f"127.0.0.1:{port}"]
+        # --listen none: no Zenoh ground-truth session, so parallel FRI runs do not collide
+        sim_args += ["--frontend", "fri", "--remote", f"127.0.0.1:{port}", "--listen", "none"]
         d_args += ["--endpoint", f"fri://127.0.0.1:{port}"]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     limit = timeout_s if timeout_s is not None else 120.0 + 20.0 * total
