@@ -6,6 +6,8 @@
   inertia update of the adapted links);
 - lockstep_speed.inproc: simulated seconds per wall second of a whole in-process experiment;
 - telemetry_us_per_tick: cost of Telemetry.push per tick, off and saving a recording;
+- gc_policy_step_us: the CA+eAVA step under the garbage-collector policies default, freeze
+  (collect and freeze start-up objects: the loop's policy) and disable;
 - machine: cores, CPU model, Python and package versions.
 Transport figures (lockstep_speed.zenoh/fri, realtime.*) are added by the transport benchmarks.
 """
@@ -89,6 +91,24 @@ def floor_times(ticks: int, adapted_links: int = 1) -> np.ndarray:
     return out
 
 
+def gc_policies(ticks: int) -> dict[str, dict[str, float]]:
+    """CA+eAVA step times [us] under each garbage-collector policy of the loop."""
+    out = {}
+    for policy in ("default", "freeze", "disable"):
+        gc.unfreeze()
+        gc.enable()
+        gc.collect()
+        if policy == "freeze":
+            gc.freeze()
+        elif policy == "disable":
+            gc.disable()
+        out[policy] = _pct(step_times("ca-eava", ticks))
+        gc.enable()
+    gc.collect()
+    gc.freeze()
+    return out
+
+
 def lockstep_inproc(seconds: float = 4.0) -> float:
     """Simulated seconds per wall second of exp1 CA+eAVA in process."""
     from experiments.config import load
@@ -139,6 +159,7 @@ def run(ticks: int, quick: bool = False) -> dict[str, Any]:
         x = step_times(c, ticks)
         res["step_us"][c] = _pct(x)
         res["step_floor_ratio"][c] = res["step_us"][c]["p50"] / res["floor_us"]["p50"]
+    res["gc_policy_step_us"] = gc_policies(ticks)
     res["lockstep_speed"] = {"inproc": lockstep_inproc(2.0 if quick else 4.0)}
     if not quick:
         try:
@@ -170,6 +191,9 @@ def main(args: argparse.Namespace) -> int:
               f" {res['step_floor_ratio'][c]:8.2f}")
     f = res["floor_us"]
     print(f"{'floor':10s} {f['p50']:8.1f} {f['p99']:8.1f} {f['p999']:9.1f} {f['max']:8.1f}")
+    for k, v in res["gc_policy_step_us"].items():
+        print(f"gc {k:8s}: CA+eAVA step p50 {v['p50']:.1f} p99 {v['p99']:.1f} "
+              f"p99.9 {v['p999']:.1f} max {v['max']:.1f} us")
     for k, v in res["lockstep_speed"].items():
         print(f"lockstep {k}: {v:.2f} x real time")
     for k, v in res.get("realtime", {}).items():
