@@ -39,6 +39,18 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
         return int(s.getsockname()[1])
 
 
+def wire_args(transport: str) -> tuple[list[str], list[str]]:
+    """(server args, daemon args) that connect the two over ``transport`` on a free port."""
+    if transport == "zenoh":
+        port = free_port()
+        return (["--frontend", "zenoh", "--listen", f"tcp/127.0.0.1:{port}"],
+                ["--endpoint", f"zenoh://tcp/127.0.0.1:{port}"])
+    port = free_port(socket.SOCK_DGRAM)
+    # --listen none: no Zenoh ground-truth session, so parallel FRI runs do not collide
+    return (["--frontend", "fri", "--remote", f"127.0.0.1:{port}", "--listen", "none"],
+            ["--endpoint", f"fri://127.0.0.1:{port}"])
+
+
 def _eava(*args: str) -> list[str]:
     return [sys.executable, "-m", "experiments.cli", *args]
 
@@ -101,15 +113,9 @@ def run_over_transport(
         d_args += ["--blueprint", str(bp)]
     if ideal:
         sim_args.append("--ideal")
-    if transport == "zenoh":
-        port = free_port()
-        sim_args += ["--frontend", "zenoh", "--listen", f"tcp/127.0.0.1:{port}"]
-        d_args += ["--endpoint", f"zenoh://tcp/127.0.0.1:{port}"]
-    else:
-        port = free_port(socket.SOCK_DGRAM)
-        # --listen none: no Zenoh ground-truth session, so parallel FRI runs do not collide
-        sim_args += ["--frontend", "fri", "--remote", f"127.0.0.1:{port}", "--listen", "none"]
-        d_args += ["--endpoint", f"fri://127.0.0.1:{port}"]
+    sim_wire, d_wire = wire_args(transport)
+    sim_args += sim_wire
+    d_args += d_wire
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     limit = timeout_s if timeout_s is not None else 120.0 + 20.0 * total
     deadline = time.monotonic() + limit

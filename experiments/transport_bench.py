@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -25,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from experiments.config import load
-from experiments.transport import free_port, run_over_transport
+from experiments.transport import run_over_transport, wire_args
 
 PERIOD_US = 1000.0
 
@@ -46,14 +45,9 @@ def realtime(transport: str, seconds: float = 30.0) -> dict[str, Any]:
     dmn = [sys.executable, "-m", "experiments.cli", "daemon", "--controller", "ca-eava",
            "--config", src, "--duration", f"{seconds + 60}", "--on-leave-cmd", "wait",
            "--watchdog", "0.5", "--summary", str(work / "daemon.json")]
-    if transport == "zenoh":
-        port = free_port()
-        sim += ["--frontend", "zenoh", "--listen", f"tcp/127.0.0.1:{port}"]
-        dmn += ["--endpoint", f"zenoh://tcp/127.0.0.1:{port}"]
-    else:
-        port = free_port(socket.SOCK_DGRAM)
-        sim += ["--frontend", "fri", "--remote", f"127.0.0.1:{port}", "--listen", "none"]
-        dmn += ["--endpoint", f"fri://127.0.0.1:{port}"]
+    sim_wire, d_wire = wire_args(transport)
+    sim += sim_wire
+    dmn += d_wire
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     with open(work / "daemon.log", "w") as dlog, open(work / "sim.log", "w") as slog:
         d = subprocess.Popen(dmn, stdout=dlog, stderr=subprocess.STDOUT, env=env)

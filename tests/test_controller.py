@@ -15,6 +15,14 @@ Q0 = np.array([0.0, 0.9, 0.0, -1.2, 0.0, 1.04, 0.0])
 BASE = {"K": 10, "K_g": 1, "K_sigma_low": 5, "gamma": 0.3, "kappa": 0.05, "adapt_links": [7]}
 
 
+def _dynamics(nominal, q: np.ndarray, dq: np.ndarray):
+    """M, C (Christoffel), g from Pinocchio directly: the oracle."""
+    m, d = nominal.model, nominal.model.createData()
+    M = pin.crba(m, d, q)
+    M = np.triu(M) + np.triu(M, 1).T
+    return M, pin.computeCoriolisMatrix(m, d, q, dq), pin.computeGeneralizedGravity(m, d, q)
+
+
 def _ctrl(kind: str, **over) -> AdaptiveController:
     return AdaptiveController(ControllerConfig.from_dict({**BASE, **over}, kind),
                               Trajectory.regulation(Q0))
@@ -34,11 +42,7 @@ def test_control_law_matches_independent_dynamics(nominal, rng) -> None:
     q = Q0 + rng.uniform(-0.1, 0.1, 7)
     dq = rng.uniform(-0.5, 0.5, 7)
     tau = c.step(0.0, q, dq)
-    m, d = nominal.model, nominal.model.createData()
-    M = pin.crba(m, d, q)
-    M = np.triu(M) + np.triu(M, 1).T
-    C = pin.computeCoriolisMatrix(m, d, q, dq)
-    g = pin.computeGeneralizedGravity(m, d, q)
+    M, C, g = _dynamics(nominal, q, dq)
     dq_r, ddq_r = -10 * (q - Q0), -10 * dq
     s = dq - dq_r
     np.testing.assert_allclose(tau, M @ ddq_r + C @ dq_r + g - 10 * M @ s, atol=1e-9)
@@ -107,11 +111,7 @@ def test_per_joint_gains_use_symmetric_h(nominal, rng) -> None:
     q = Q0 + rng.uniform(-0.1, 0.1, 7)
     dq = rng.uniform(-0.5, 0.5, 7)
     tau = c.step(0.0, q, dq)
-    m, d = nominal.model, nominal.model.createData()
-    M = pin.crba(m, d, q)
-    M = np.triu(M) + np.triu(M, 1).T
-    C = pin.computeCoriolisMatrix(m, d, q, dq)
-    g = pin.computeGeneralizedGravity(m, d, q)
+    M, C, g = _dynamics(nominal, q, dq)
     dq_r, ddq_r = -K * (q - Q0), -K * dq
     s = dq - dq_r
     ks = np.sqrt(K)
