@@ -9,6 +9,14 @@ is a counted fault; after ``watchdog_limit`` consecutive faults the loop ends wi
 keeps the controller reset, so that entering CMD starts from a clean state without a torque jump.
 A controller torque above the robot's limits either stops the session (``on_limit="stop"``: a
 HOLD command, as the KUKA box does on a limit) or is clamped by the safety chain (``"clamp"``).
+
+Clock: a state whose ``t_ns`` is not after the last accepted one (its sequence number ahead) is
+rejected like a stale state (HOLD, counted in ``clock_backward``). A forward jump of more than
+``max_step_s`` per sequence step between accepted states (a robot clock that leapt; lost
+states advance the sequence too and are not a jump) advances the controller's time by one nominal period only (counted in
+``clock_jumps``), so the trajectory and the filters see a bounded step. After a watchdog fault
+the last sequence number and time are forgotten: a restarted robot (sequence and time from 0)
+is served from a clean state.
 """
 
 from __future__ import annotations
@@ -22,7 +30,7 @@ import numpy as np
 
 from daemon.control.controller import AdaptiveController
 from daemon.endpoint import Endpoint
-from daemon.errors import WatchdogTimeout
+from daemon.errors import LoopError, WatchdogTimeout
 from daemon.lifecycle import FlightRecorder
 from daemon.safety import SafetyChain
 from daemon.timing import TickStats
@@ -42,6 +50,8 @@ class LoopSummary:
     held: int = 0
     watchdog_faults: int = 0
     stale: int = 0
+    clock_backward: int = 0
+    clock_jumps: int = 0
     limit_exceeded: bool = False
     stopped: bool = False
     reason: str = ""
@@ -54,7 +64,9 @@ class LoopSummary:
 class ControlLoop:
     """Owns the loop. endpoint: the robot; controller: an AdaptiveController; safety: the chain
     (default: ``SafetyChain(limits())``); watchdog_s: state timeout [s]; trace: optional
-    recorder; telemetry: optional object with ``push(record)``; on_limit: "stop" or "clamp"."""
+    recorder; telemetry: optional object with ``push(record)``; on_limit: "stop" or "clamp";
+    max_step_s: longest robot time per sequence step before it counts as a clock jump [s]
+    (20 periods at 1 kHz: FRI cycles up to 20 ms)."""
 
     def __init__(
         self,
@@ -68,6 +80,7 @@ class ControlLoop:
         telemetry: Any = None,
         on_limit: str = "stop",
         flight_records: int = 200,
+        max_step_s: float = 0.02,
         clock: Callable[[], int] = time.perf_counter_ns,
     ) -> None:
         if on_limit not in ON_LIMIT:
@@ -81,6 +94,11 @@ class ControlLoop:
         self.telemetry = telemetry
         self.on_limit = on_limit
         self.flight = FlightRecorder(flight_records)
+        self.error: LoopError | None = None  # set by the caller when run() ended on one
+        self._max_step_ns = round(max_step_s * 1e9)
+        self._period_ns = round(float(getattr(getattr(controller, "cfg", None), "dt", 1e-3))
+                                * 1e9)
+        self._last_t_ns: int | None = None
         self.clock = clock
         self.stats = TickStats()
         self.summary = LoopSummary()
@@ -117,7 +135,17 @@ class ControlLoop:
         if self._is_stale(state):
             s.stale += 1
             return self._hold(state)
+        last_t = self._last_t_ns
+        if last_t is not None and state.t_ns <= last_t:  # robot clock went backward
+            s.clock_backward += 1
+            return self._hold(state)
+        steps = 1 if self._last_state_seq is None else (state.seq - self._last_state_seq) & 0xFFFF
         self._last_state_seq = state.seq
+        self._last_t_ns = state.t_ns
+        if (last_t is not None and self._active
+                and state.t_ns - last_t > self._max_step_ns * max(1, steps)):
+            s.clock_jumps += 1  # a forward leap: the controller's clock moves one period
+            self._t0_ns += state.t_ns - last_t - self._period_ns * max(1, steps)
         if state.state != SessionState.CMD or s.stopped:
             if self._active:
                 self._active = False
@@ -187,6 +215,8 @@ class ControlLoop:
                     s.watchdog_faults += 1
                     faults_in_row += 1
                     self._active = False  # no fresh state: re-enter CMD from a clean state
+                    self._last_state_seq = None  # and serve a restarted robot (seq, t from 0)
+                    self._last_t_ns = None
                     if faults_in_row >= self.watchdog_limit:
                         raise WatchdogTimeout(
                             f"no state for {faults_in_row * self.watchdog_s:.3f} s",

@@ -69,7 +69,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trace", type=Path, default=None, metavar="FILE.npz")
     p.add_argument("--summary", type=Path, default=None, metavar="FILE.json")
     p.add_argument("--watchdog", type=float, default=0.05, metavar="S",
-                   help="state timeout [s]; 100 in a row end the run")
+                   help="state timeout [s]; --watchdog-limit in a row end the run")
+    p.add_argument("--watchdog-limit", type=int, default=100, metavar="N",
+                   help="consecutive watchdog faults that end the run (default 100)")
+    p.add_argument("--flight-record", type=Path, default=None, metavar="FILE.npz",
+                   help="where the flight record goes when the loop ends on an error "
+                        "(default: next to --summary as <summary>.flight.npz)")
     p.add_argument("--startup-timeout", type=float, default=30.0, metavar="S",
                    help="wait this long for the first state [s]")
     p.add_argument("--on-limit", choices=ON_LIMIT, default="stop")
@@ -144,6 +149,8 @@ def make_plan(args: argparse.Namespace) -> Plan:
         raise ConfigError("max-ticks", f"must be >= 1, got {args.max_ticks}")
     if not (math.isfinite(args.rate_limit) and args.rate_limit > 0):
         raise ConfigError("rate-limit", f"must be a rate > 0 [Nm/s], got {args.rate_limit!r}")
+    if args.watchdog_limit < 1:
+        raise ConfigError("watchdog-limit", f"must be >= 1, got {args.watchdog_limit}")
     for name in ("watchdog", "startup_timeout"):
         v = getattr(args, name)
         if not (math.isfinite(v) and v > 0):
@@ -326,7 +333,7 @@ def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: li
                 # the daemon cannot import dashboards: the blueprint comes as a saved .rbl file
                 telemetry = Telemetry(args.rerun, blueprint_file=args.blueprint)
             loop = ControlLoop(session, controller, safety, watchdog_s=args.watchdog,
-                               trace=trace, telemetry=telemetry, on_limit=args.on_limit)
+                               watchdog_limit=args.watchdog_limit, trace=trace, telemetry=telemetry, on_limit=args.on_limit)
             try:
                 summary["realtime"] = policy.apply()
             except ConfigError as e:  # --realtime enforce could not get what it asked for
@@ -334,6 +341,8 @@ def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: li
                 reason, code = f"realtime: {e}", EXIT_CONFIG
             else:
                 reason, code, link_ok = _serve(args, plan, loop, session, stop, caught)
+                if loop.error is not None:
+                    summary["flight_record"] = _dump_flight(args, loop)
     finally:
         if loop is not None and link_ok:
             _final_hold(session, loop, args.watchdog)
@@ -345,7 +354,8 @@ def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: li
         s = loop.summary
         summary.update(
             ticks=s.ticks, commanded=s.commanded, held=s.held, watchdog_faults=s.watchdog_faults,
-            stale=s.stale, limit_exceeded=s.limit_exceeded, stopped=s.stopped,
+            stale=s.stale, clock_backward=s.clock_backward, clock_jumps=s.clock_jumps,
+            limit_exceeded=s.limit_exceeded, stopped=s.stopped,
             safety=s.safety, endpoint=endpoint.stats,  # after the final HOLD
             compute_us={k: s.timing.get("compute", {}).get(k, math.nan)
                         for k in ("p50", "p99", "max")},
@@ -389,8 +399,10 @@ def _serve(args: argparse.Namespace, plan: Plan, loop: Any, session: _Session,
     try:
         loop.run(max_ticks=plan.max_ticks, until=until)
     except EndpointError as e:
+        loop.error = e
         return f"endpoint: {e.message}", EXIT_LINK, False
     except LoopError as e:  # WatchdogTimeout
+        loop.error = e
         return f"watchdog: {e.message}", EXIT_LINK, False
     if why:
         return why[0], EXIT_OK, True
@@ -399,6 +411,33 @@ def _serve(args: argparse.Namespace, plan: Plan, loop: Any, session: _Session,
     if plan.max_ticks is not None and s.ticks >= plan.max_ticks:
         return "max ticks reached", EXIT_OK, True
     return s.reason or "loop ended", EXIT_OK, True
+
+
+def flight_record_path(args: argparse.Namespace) -> Path | None:
+    """Where the flight record goes: --flight-record, else <summary>.flight.npz, else None."""
+    if args.flight_record is not None:
+        return Path(args.flight_record)
+    if args.summary is not None:
+        return Path(args.summary).with_suffix(".flight.npz")
+    return None
+
+
+def _dump_flight(args: argparse.Namespace, loop: Any) -> str | None:
+    """Write the loop's flight record (the error's records) where asked; the path or None."""
+    path = flight_record_path(args)
+    if path is None:
+        log.warning("loop ended on an error; no --flight-record or --summary: record not kept")
+        return None
+    from daemon.lifecycle import FlightRecorder
+
+    records = loop.error.flight_record or loop.flight.records()
+    rec = FlightRecorder(max(1, len(records)))
+    for state, command in records:
+        rec.record(state, command)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    rec.dump(path)
+    log.warning("flight record (%d records) written to %s", len(records), path)
+    return str(path)
 
 
 def _final_hold(session: _Session, loop: Any, timeout_s: float) -> None:

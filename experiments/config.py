@@ -56,7 +56,12 @@ class Experiment:
         except PlantConfigError as e:
             raise ConfigError(getattr(e, "field", "plant"), getattr(e, "reason", str(e))) from e
         ctrl = d.get("controller", {})
-        ControllerConfig.from_dict(ctrl, "ca-eava")  # validate now, at load time
+        try:
+            ControllerConfig.from_dict(ctrl, "ca-eava")  # validate now, at load time
+        except ConfigError:
+            raise
+        except (ValueError, ArithmeticError) as e:  # e.g. a gain whose square overflows
+            raise ConfigError("controller", f"{type(e).__name__}: {e}") from e
         return Experiment(
             name=name,
             description=str(d.get("description", "")),

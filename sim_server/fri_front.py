@@ -178,6 +178,8 @@ class FriFrontend:
         self._msr_seq = seq & 0xFFFF
         self._cmd = None
         self._g = _f32(g)
+        if p.tick == 0:  # before physics the box holds the arm: its sensors read the gravity
+            tau_msr = self._g  # torque (the daemon's rate limiter ramps from it), not zero
         self._cmd_pos = _f32(q)
         self._dq = dq
         self._m_diag = mass[:: N_JOINTS + 1]

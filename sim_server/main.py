@@ -91,6 +91,19 @@ def _remote(text: str | None) -> tuple[str, int]:
     return ip, int(port_text)
 
 
+def _warn_if_remote_listen(listen: str) -> None:
+    """Warn (stderr) when the zenoh listen endpoint is not a loopback address."""
+    address = listen.split("/", 1)[-1].split("#", 1)[0]
+    host = address.rsplit(":", 1)[0].strip("[]")
+    try:
+        remote = not ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        remote = host != "localhost"
+    if remote:
+        print(f"{PROG}: warning: --listen {listen} is not a loopback address: the robot "
+              "link is reachable from other machines", file=sys.stderr, flush=True)
+
+
 def _check(args: argparse.Namespace) -> tuple[str, int] | None:
     """Validate the options; the FRI remote (None for zenoh). OptionError names the option."""
     if args.duration is not None and not (args.duration > 0 and np.isfinite(args.duration)):
@@ -145,6 +158,7 @@ def main(args: argparse.Namespace) -> int:
     session: Any = None
     listen = keys.SERVER_ENDPOINT if args.listen is None else args.listen
     if listen != "none":
+        _warn_if_remote_listen(listen)
         try:
             session = open_session(listen)
         except ValueError as e:

@@ -183,7 +183,8 @@ TruthSink = Callable[[int, SessionState], None]  # (seq, session state) → publ
 
 _TRACE_VECTORS = ("q", "dq", "tau", "tau_ext")
 _TRACE_SCALARS = (("seq", np.int64), ("t", np.float64), ("rtt_ns", np.int64),
-                  ("state", np.int8), ("quality", np.int8), ("stepped", np.bool_))
+                  ("state", np.int8), ("quality", np.int8), ("stepped", np.bool_),
+                  ("held", np.bool_))
 _CHUNK = 16_384
 
 
@@ -323,6 +324,7 @@ class SimServer:
                     c["seq"][i], c["t"][i], c["rtt_ns"][i] = seq, t_pub, rtt
                     c["state"][i], c["quality"][i] = int(state_pub), int(quality_pub)
                     c["stepped"][i] = tau is not None
+                    c["held"][i] = bool(p.stopped)  # the plant holds after this cycle's step
                     c["q"][i], c["dq"][i] = q_pub, dq_pub
                     if tau is not None:
                         _, _, c["tau"][i], c["tau_ext"][i] = p.measure()
@@ -399,7 +401,7 @@ class SimServer:
     def write_trace(self, path: str | Path) -> None:
         """Per-cycle rows to an .npz: seq, t [s], q [rad], dq [rad/s] (true, as published),
         tau [Nm] (applied in the step after; NaN without a step), tau_ext [Nm], rtt_ns (-1:
-        no answer in time), state, quality, stepped."""
+        no answer in time), state, quality, stepped, held (the plant holds after the cycle)."""
         if not self._rec.trace:
             raise ValueError("write_trace: the server was built with trace=False")
         cols = [k for k, _ in _TRACE_SCALARS] + list(_TRACE_VECTORS)

@@ -154,6 +154,9 @@ class ZenohFrontend:
             self._waiting = seq
             self._answer = None
         q, dq, tau_msr, tau_ext = p.measure()
+        if p.tick == 0:  # before physics the arm rests held: the joint sensors read gravity
+            tau_msr = p.box_gravity(q)  # (the daemon's rate limiter ramps from it), not zero
+            tau_msr.setflags(write=False)
         # measure() hands out finite read-only (7,) copies, what JointState's checks would make;
         # skipping its copies saves ~20 us per cycle.
         state: JointState = object.__new__(JointState)

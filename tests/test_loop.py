@@ -153,3 +153,54 @@ def test_entering_cmd_ramps_from_the_robots_current_torque() -> None:
     loop = ControlLoop(ListEndpoint([st0]), ctrl, SafetyChain(limits(), rate=1000.0))
     cmd = loop.tick(st0)
     np.testing.assert_allclose(cmd.tau, hold + 0.5)  # within one tick's 1 Nm of the hold torque
+
+
+def _at(seq: int, t_ns: int) -> JointState:
+    return JointState(seq=seq, t_ns=t_ns, q=Q0, dq=np.zeros(7))
+
+
+def test_backward_clock_jump_is_rejected_and_counted() -> None:
+    ctrl = StubController()
+    ep = ListEndpoint([_at(0, 10_000_000), _at(1, 11_000_000), _at(2, 5_000_000),
+                       _at(3, 12_000_000)])
+    loop = ControlLoop(ep, ctrl)
+    loop.run(max_ticks=4)
+    assert loop.summary.clock_backward == 1
+    assert ep.sent[2].mode == CommandMode.HOLD and ep.sent[3].mode == CommandMode.TORQUE
+    assert ctrl.times == pytest.approx([0.0, 1e-3, 2e-3])  # the rejected state never reached it
+
+
+def test_forward_clock_jump_advances_the_controller_by_one_period() -> None:
+    ctrl = StubController()
+    ep = ListEndpoint([_at(0, 0), _at(1, 1_000_000), _at(2, 5_000_000_000), _at(3, 5_001_000_000)])
+    loop = ControlLoop(ep, ctrl)
+    loop.run(max_ticks=4)
+    assert loop.summary.clock_jumps == 1 and ctrl.resets == 1
+    assert ctrl.times == pytest.approx([0.0, 1e-3, 2e-3, 3e-3])
+
+
+def test_lost_states_are_not_a_clock_jump() -> None:
+    ctrl = StubController()
+    ep = ListEndpoint([_at(0, 0), _at(1, 1_000_000), _at(40, 40_000_000)])
+    loop = ControlLoop(ep, ctrl)
+    loop.run(max_ticks=3)
+    assert loop.summary.clock_jumps == 0
+    assert ctrl.times == pytest.approx([0.0, 1e-3, 40e-3])
+
+
+class GapEndpoint(ListEndpoint):
+    """A None in the list is a read that times out (a watchdog fault)."""
+
+    def read(self, timeout_s):
+        return self.states.pop(0) if self.states else None
+
+
+def test_a_restarted_robot_is_served_after_a_watchdog_fault() -> None:
+    ctrl = StubController()
+    states = [_at(500, 500_000_000), _at(501, 501_000_000), None, _at(0, 0), _at(1, 1_000_000)]
+    ep = GapEndpoint(states)
+    loop = ControlLoop(ep, ctrl, watchdog_s=0.001)
+    loop.run(max_ticks=4)
+    assert loop.summary.stale == 0 and loop.summary.clock_backward == 0
+    assert [c.mode for c in ep.sent] == [CommandMode.TORQUE] * 4
+    assert ctrl.resets == 2 and ctrl.times == pytest.approx([0.0, 1e-3, 0.0, 1e-3])
