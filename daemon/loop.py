@@ -107,6 +107,7 @@ class ControlLoop:
         self._last_state_seq: int | None = None
         self._active = False
         self._t0_ns = 0
+        self._answer_ns = 0
         self._applied = np.zeros(N_JOINTS)
         self._zero = np.zeros(N_JOINTS)
 
@@ -193,7 +194,9 @@ class ControlLoop:
             "t": state.t, "q": state.q, "dq": state.dq, "q_d": d.q_d, "dq_d": d.dq_d, "s": d.s,
             "tau": d.tau, "E": d.E, "E_star": d.E_star, "sigma": d.sigma, "y_tilde": d.y_tilde,
             "psi": d.psi, "psi_star": d.psi_star, "dDM": d.dDM, "pi_hat": d.pi_hat,
-            "compute_us": compute_ns * 1e-3, "rtt_us": 0.0, "late": 0,
+            # rtt_us: the daemon's side of the round trip (state received -> command sent) of
+            # the previous tick; the full round trip is measured by the robot server
+            "compute_us": compute_ns * 1e-3, "rtt_us": self._answer_ns * 1e-3, "late": 0,
             "missed": self.summary.watchdog_faults, "safety_flags": self.safety.last_flags,
             "session_state": int(state.state), "quality": int(state.quality),
         })
@@ -224,8 +227,10 @@ class ControlLoop:
                         )
                     continue
                 faults_in_row = 0
+                t_read = self.clock()
                 cmd = self.tick(state)
                 self.endpoint.write(cmd)
+                self._answer_ns = self.clock() - t_read
                 s.ticks += 1
                 if s.stopped and stop_when_stopped:
                     break
