@@ -170,7 +170,9 @@ def run(ticks: int, quick: bool = False) -> dict[str, Any]:
             pass
     tel = telemetry_cost()
     res["telemetry"] = tel
-    res["telemetry_us_per_tick"] = {"off": tel["off"]["mean_us"], "save": tel["save"]["mean_us"]}
+    # the contract's figure: push cost per tick with Rerun on (saving); the off figure beside it
+    res["telemetry_us_per_tick"] = tel["save"]["mean_us"]
+    res["telemetry_us_per_tick_off"] = tel["off"]["mean_us"]
     res["machine"] = machine()
     if not gc_was:
         gc.disable()
@@ -198,8 +200,8 @@ def main(args: argparse.Namespace) -> int:
         print(f"lockstep {k}: {v:.2f} x real time")
     for k, v in res.get("realtime", {}).items():
         print(f"realtime {k}: {json.dumps(v)}")
-    t = res["telemetry_us_per_tick"]
-    print(f"telemetry push: {t['off']:.2f} us (off), {t['save']:.2f} us (save)")
+    print(f"telemetry push: {res['telemetry_us_per_tick_off']:.2f} us (off), "
+          f"{res['telemetry_us_per_tick']:.2f} us (save)")
     return 0
 
 

@@ -1,0 +1,21 @@
+"""eava bench --json prints the figures under the contract's keys (values are not asserted:
+timing lives in benchmarks, not tests)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+
+def test_bench_json_has_the_contract_keys() -> None:
+    p = subprocess.run([sys.executable, "-m", "experiments.cli", "bench", "--json", "--quick",
+                        "--ticks", "200"], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    d = json.loads(p.stdout)
+    for c in ("ca", "ava", "ca-ava", "ca-eava"):
+        assert set(d["step_us"][c]) >= {"p50", "p99", "p999"}
+        assert d["step_floor_ratio"][c] > 0
+    assert d["lockstep_speed"]["inproc"] > 0
+    assert isinstance(d["telemetry_us_per_tick"], float)
+    assert d["machine"]["cores"] >= 1 and "python" in d["machine"]
