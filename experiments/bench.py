@@ -132,7 +132,7 @@ def machine() -> dict[str, Any]:
                        cpu)
     except OSError:
         pass
-    pkgs = {}
+    pkgs: dict[str, str | None] = {}
     for name in ("numpy", "pin", "mujoco", "eclipse-zenoh", "rerun-sdk", "msgpack"):
         try:
             pkgs[name] = metadata.version(name)

@@ -129,5 +129,5 @@ def run_experiment(
 def write_run(out: Path, trace: dict[str, np.ndarray], metrics: dict[str, Any]) -> None:
     """Write DIR/trace.npz and DIR/metrics.json."""
     out.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(out / "trace.npz", **trace)
+    np.savez_compressed(out / "trace.npz", **trace)  # type: ignore[arg-type]
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")

@@ -137,6 +137,7 @@ class Blending:
             if vg_lin:
                 vg, dvg = -kg * qt, -kg
             else:
+                assert self._tau_bar is not None and self._kgb is not None
                 tb, kgb = self._tau_bar[i], self._kgb[i]
                 th = math.tanh(kg * qt / tb)
                 vg, dvg = -tb * th - kgb * qt, -kg * (1.0 - th * th) - kgb
