@@ -13,10 +13,10 @@ HOLD command, as the KUKA box does on a limit) or is clamped by the safety chain
 Clock: a state whose ``t_ns`` is not after the last accepted one (its sequence number ahead) is
 rejected like a stale state (HOLD, counted in ``clock_backward``). A forward jump of more than
 ``max_step_s`` per sequence step between accepted states (a robot clock that leapt; lost
-states advance the sequence too and are not a jump) advances the controller's time by one nominal period only (counted in
-``clock_jumps``), so the trajectory and the filters see a bounded step. After a watchdog fault
-the last sequence number and time are forgotten: a restarted robot (sequence and time from 0)
-is served from a clean state.
+states advance the sequence too and are not a jump) advances the controller's time by one
+nominal period only (counted in ``clock_jumps``), so the trajectory and the filters see a
+bounded step. After a watchdog fault the last sequence number and time are forgotten: a
+restarted robot (sequence and time from 0) is served from a clean state.
 """
 
 from __future__ import annotations

@@ -333,7 +333,8 @@ def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: li
                 # the daemon cannot import dashboards: the blueprint comes as a saved .rbl file
                 telemetry = Telemetry(args.rerun, blueprint_file=args.blueprint)
             loop = ControlLoop(session, controller, safety, watchdog_s=args.watchdog,
-                               watchdog_limit=args.watchdog_limit, trace=trace, telemetry=telemetry, on_limit=args.on_limit)
+                               watchdog_limit=args.watchdog_limit, trace=trace,
+                               telemetry=telemetry, on_limit=args.on_limit)
             try:
                 summary["realtime"] = policy.apply()
             except ConfigError as e:  # --realtime enforce could not get what it asked for

@@ -114,7 +114,7 @@ def mutate_tree(rng: np.random.Generator, tree: Any) -> Any:
         path = paths[int(rng.integers(0, len(paths)))]
         if not path:
             if rng.random() < 0.1:
-                return _WEIRD[int(rng.integers(0, len(_WEIRD)))]
+                return copy.deepcopy(_WEIRD[int(rng.integers(0, len(_WEIRD)))])
             continue
         parent = out
         for k in path[:-1]:
@@ -122,7 +122,7 @@ def mutate_tree(rng: np.random.Generator, tree: Any) -> Any:
         key = path[-1]
         op = rng.random()
         if op < 0.6:
-            parent[key] = _WEIRD[int(rng.integers(0, len(_WEIRD)))]
+            parent[key] = copy.deepcopy(_WEIRD[int(rng.integers(0, len(_WEIRD)))])
         elif op < 0.75 and isinstance(parent, dict):
             del parent[key]
         elif op < 0.85 and isinstance(parent, dict):
@@ -131,7 +131,7 @@ def mutate_tree(rng: np.random.Generator, tree: Any) -> Any:
                 parent[key], bool):
             parent[key] = parent[key] * float(rng.choice([-1.0, 0.0, 1e9, -1e9]))
         elif isinstance(parent, list):
-            parent.append(parent[key])
+            parent.append(copy.deepcopy(parent[key]))
     return out
 
 

@@ -58,7 +58,8 @@ def test_mutated_config_files_raise_config_error_naming_a_field(tmp_path: Path) 
     seeds = fuzz.config_seeds()
     for i in range(150):
         p = tmp_path / f"c{i}.json"
-        p.write_text(json.dumps(fuzz.mutate_tree(rng, seeds[i % len(seeds)]), allow_nan=True, default=str))
+        tree = fuzz.mutate_tree(rng, seeds[i % len(seeds)])
+        p.write_text(json.dumps(tree, allow_nan=True, default=str))
         try:
             load(p)
         except ConfigError as e:
