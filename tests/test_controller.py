@@ -91,7 +91,9 @@ def test_initial_mass_scale_halves_every_link(nominal) -> None:
     [({"K": -1}, "controller.K"), ({"gamma": "x"}, "controller.gamma"),
      ({"nu": 1.5}, "controller.nu"), ({"adapt_links": [8]}, "controller.adapt_links"),
      ({"bogus": 1}, "controller.bogus"), ({"nu_star": 0.1}, "controller.nu_star"),
-     ({"v_g": {"type": "saturated", "K_g_bar": 5}}, "controller.v_g.K_g_bar")],
+     ({"v_g": {"type": "saturated", "K_g_bar": 5}}, "controller.v_g.K_g_bar"),
+     ({"psi_bar_sqrt": 1e200}, "controller.psi_bar_sqrt"),
+     ({"psi_bar_sqrt": 1e-200}, "controller.psi_bar_sqrt")],
 )
 def test_bad_config_names_the_field(over, field) -> None:
     with pytest.raises(ConfigError) as e:

@@ -125,7 +125,12 @@ class ControllerConfig:
         if nu_star < nu:
             raise ConfigError(f"{p}.nu_star", f"must be >= nu = {nu}, got {nu_star}")
         psi_bar_sqrt = _num(d, "psi_bar_sqrt", p, 0.15, 0.0)
-        tuned = tune(nu, q_check, nu_star, psi_bar_sqrt**2)
+        try:
+            tuned = tune(nu, q_check, nu_star, psi_bar_sqrt**2)
+            if not all(map(math.isfinite, (tuned.sigma_bar, tuned.a))):
+                raise ValueError("the tuned sigma_bar or a is not finite")
+        except (ValueError, OverflowError) as e:
+            raise ConfigError(f"{p}.psi_bar_sqrt", f"eqs. 20-21 fail: {e}") from None
         if a_override is not None:
             a = _vec({"a": a_override}, "a", p, None, positive=False)
         elif "a" in d:
