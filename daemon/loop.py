@@ -30,8 +30,8 @@ import numpy as np
 
 from daemon.control.controller import AdaptiveController
 from daemon.endpoint import Endpoint
-from daemon.errors import LoopError, WatchdogTimeout
-from daemon.lifecycle import FlightRecorder
+from daemon.errors import LifecycleError, LoopError, WatchdogTimeout
+from daemon.lifecycle import FlightRecorder, Lifecycle
 from daemon.safety import SafetyChain
 from daemon.timing import TickStats
 from daemon.trace import TraceRecorder
@@ -105,11 +105,30 @@ class ControlLoop:
         self._tau_max = np.asarray(limits().tau_max)
         self._seq = 0
         self._last_state_seq: int | None = None
-        self._active = False
+        self.lifecycle = Lifecycle()  # unconfigured -> inactive (states read, zero torque)
+        self.lifecycle.configure()
         self._t0_ns = 0
         self._answer_ns = 0
         self._applied = np.zeros(N_JOINTS)
         self._zero = np.zeros(N_JOINTS)
+
+    @property
+    def _active(self) -> bool:
+        """Whether the controller's commands flow (lifecycle ACTIVE)."""
+        return self.lifecycle.active
+
+    @_active.setter
+    def _active(self, value: bool) -> None:
+        if value and not self.lifecycle.active:
+            self.lifecycle.activate()
+        elif not value and self.lifecycle.active:
+            self.lifecycle.deactivate()
+
+    def finalize(self) -> None:
+        """End of the loop's life: inactive, then finalized (idempotent)."""
+        self._active = False
+        if self.lifecycle.allowed("finalize"):
+            self.lifecycle.finalize()
 
     # --- one tick --------------------------------------------------------------------------
 
@@ -208,6 +227,8 @@ class ControlLoop:
         """Serve states until max_ticks commands, ``until()`` is true, or the session stopped."""
         s = self.summary
         faults_in_row = 0
+        if self.lifecycle.state.value == "finalized":
+            raise LifecycleError("finalized", "active", "run")
         try:
             while max_ticks is None or s.ticks < max_ticks:
                 if until is not None and until():
@@ -234,6 +255,9 @@ class ControlLoop:
                 s.ticks += 1
                 if s.stopped and stop_when_stopped:
                     break
+        except BaseException:
+            self.lifecycle.error()  # any state -> finalized
+            raise
         finally:
             s.safety = {
                 "nonfinite": self.safety.counters.nonfinite,

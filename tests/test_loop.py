@@ -204,3 +204,29 @@ def test_a_restarted_robot_is_served_after_a_watchdog_fault() -> None:
     assert loop.summary.stale == 0 and loop.summary.clock_backward == 0
     assert [c.mode for c in ep.sent] == [CommandMode.TORQUE] * 4
     assert ctrl.resets == 2 and ctrl.times == pytest.approx([0.0, 1e-3, 0.0, 1e-3])
+
+
+def test_lifecycle_follows_the_session() -> None:
+    ctrl = StubController()
+    states = [_state(0, SessionState.MON), _state(1), _state(2, SessionState.MON)]
+    loop = ControlLoop(ListEndpoint(states), ctrl)
+    assert loop.lifecycle.state.value == "inactive"  # configured: states read, zero torque
+    loop.tick(states[0])
+    assert loop.lifecycle.state.value == "inactive"
+    loop.tick(states[1])
+    assert loop.lifecycle.state.value == "active"
+    loop.tick(states[2])
+    assert loop.lifecycle.state.value == "inactive"
+    loop.finalize()
+    assert loop.lifecycle.state.value == "finalized"
+    from daemon.errors import LifecycleError
+
+    with pytest.raises(LifecycleError):
+        loop.run(max_ticks=1)
+
+
+def test_an_error_ending_the_loop_finalizes_it() -> None:
+    loop = ControlLoop(ListEndpoint([]), StubController(), watchdog_s=0.001, watchdog_limit=2)
+    with pytest.raises(WatchdogTimeout):
+        loop.run()
+    assert loop.lifecycle.state.value == "finalized"
