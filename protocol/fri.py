@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from protocol.checks import checked_int
+
 # --- constants (friComm.h) ---------------------------------------------------------------------
 
 LBR_MNJ = 7  # joints
@@ -509,15 +511,7 @@ _ZERO_TAU = np.zeros(LBR_MNJ)
 
 
 def _u16(name: str, value: object) -> int:
-    if isinstance(value, bool):
-        raise ValueError(f"{name}: expected int, got bool")
-    try:
-        i = operator.index(value)  # type: ignore[arg-type]
-    except TypeError:
-        raise ValueError(f"{name}: expected int, got {type(value).__name__}") from None
-    if not 0 <= i <= 0xFFFF:
-        raise ValueError(f"{name}: {i} outside [0, 65535]")
-    return i
+    return checked_int(name, value, 0, 0xFFFF, "[0, 65535]")
 
 
 def seq_next(n: int) -> int:

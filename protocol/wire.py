@@ -12,7 +12,6 @@ Decoding is strict and raises only :class:`DecodeError`, whose message names the
 from __future__ import annotations
 
 import math
-import operator
 import struct
 from collections.abc import Mapping
 from dataclasses import fields
@@ -22,6 +21,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
+from protocol.checks import checked_int
 from protocol.messages import (
     MESSAGE_VERSION,
     CommandMode,
@@ -74,15 +74,7 @@ class DecodeError(ValueError):
 
 
 def _enc_int(name: str, value: object) -> int:
-    if isinstance(value, bool):
-        raise ValueError(f"{name}: expected int, got bool")
-    try:
-        i = operator.index(value)  # type: ignore[arg-type]
-    except TypeError:
-        raise ValueError(f"{name}: expected int, got {type(value).__name__}") from None
-    if not _I64_MIN <= i <= _I64_MAX:
-        raise ValueError(f"{name}: {i} outside int64")
-    return i
+    return checked_int(name, value, _I64_MIN, _I64_MAX, "int64")
 
 
 def _enc_vec(a: np.ndarray) -> bytes:
