@@ -8,13 +8,9 @@ jntPos = cmdJntPos + cmdJntPosFriOffset and zero addJntTrq. Waits have timeouts,
 from __future__ import annotations
 
 import json
-import queue
 import signal
 import socket
 import struct
-import subprocess
-import sys
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +18,9 @@ from typing import Any
 
 import numpy as np
 import pytest
+from simproc import SimProcess
+
+from experiments.transport import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 Q0 = [0.0, 0.9, 0.0, -1.4, 0.0, 0.84, 0.0]
@@ -91,43 +90,15 @@ def scenario(tmp_path: Path) -> Path:
     return p
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
-
-class Box:
+class Box(SimProcess):
     """``python -m sim_server.main --frontend fri`` in a subprocess, sending to ``client``."""
 
     def __init__(self, client: socket.socket, scenario: Path, *args: str) -> None:
         port = client.getsockname()[1]
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "sim_server.main", "--scenario", str(scenario),
-             "--frontend", "fri", "--remote", f"127.0.0.1:{port}",
-             "--listen", f"tcp/127.0.0.1:{_free_port()}", *args],
-            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        )
-        self.stderr: list[str] = []
-        self.ready: queue.Queue[dict[str, Any]] = queue.Queue()
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        assert self.proc.stderr is not None
-        for line in self.proc.stderr:
-            self.stderr.append(line)
-            if line.startswith("eava sim: ready "):
-                self.ready.put(json.loads(line.removeprefix("eava sim: ready ")))
-
-    def summary(self) -> dict[str, Any]:
-        out, _ = self.proc.communicate(timeout=TIMEOUT)
-        assert self.proc.returncode == 0, "".join(self.stderr)
-        return json.loads(out.strip().splitlines()[-1])
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
+        super().__init__("--scenario", str(scenario), "--frontend", "fri",
+                         "--remote", f"127.0.0.1:{port}", "--listen",
+                         f"tcp/127.0.0.1:{free_port()}", *args)
 
 
 def _recv_msr(client: socket.socket, box: Box, deadline: float) -> tuple[bytes, Any] | None:

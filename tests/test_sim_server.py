@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import queue
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -20,7 +19,9 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
+from simproc import SimProcess
 
+from experiments.transport import free_port
 from protocol import keys, wire
 from protocol.messages import CommandMode, JointState, Quality, SessionState, TorqueCommand
 from sim_server.clock import Clock
@@ -33,11 +34,6 @@ Q0 = [0.0, 0.9, 0.0, -1.4, 0.0, 0.84, 0.0]
 TIMEOUT = 10.0
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
 
 @pytest.fixture
 def scenario(tmp_path: Path) -> Path:
@@ -47,45 +43,7 @@ def scenario(tmp_path: Path) -> Path:
     return p
 
 
-class Server:
-    """``python -m sim_server.main`` in a subprocess; stderr collected by a thread."""
-
-    def __init__(self, *args: str) -> None:
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "sim_server.main", *args],
-            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        )
-        self.lines: queue.Queue[str] = queue.Queue()
-        self.stderr: list[str] = []
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        assert self.proc.stderr is not None
-        for line in self.proc.stderr:
-            self.stderr.append(line)
-            self.lines.put(line)
-
-    def wait_ready(self) -> dict[str, Any]:
-        end = time.monotonic() + TIMEOUT
-        while time.monotonic() < end:
-            try:
-                line = self.lines.get(timeout=0.1)
-            except queue.Empty:
-                assert self.proc.poll() is None, "".join(self.stderr)
-                continue
-            if line.startswith("eava sim: ready "):
-                return json.loads(line.removeprefix("eava sim: ready "))
-        raise AssertionError("server not ready: " + "".join(self.stderr))
-
-    def summary(self, timeout: float = TIMEOUT) -> dict[str, Any]:
-        out, _ = self.proc.communicate(timeout=timeout)
-        assert self.proc.returncode == 0, "".join(self.stderr)
-        return json.loads(out.strip().splitlines()[-1])
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
+Server = SimProcess
 
 
 class Client:
@@ -202,7 +160,7 @@ def test_bad_option_exits_2_naming_it(scenario: Path) -> None:
 
 
 def test_lockstep_one_tick_per_command_bad_input_dropped_hold_holds(scenario: Path) -> None:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     server = Server("--scenario", str(scenario), "--lockstep", "--listen", endpoint,
                     "--duration", "0.2", "--seq-start", "100")
     client = None
@@ -256,7 +214,7 @@ def test_lockstep_one_tick_per_command_bad_input_dropped_hold_holds(scenario: Pa
 
 
 def test_realtime_runs_at_about_1khz(scenario: Path, tmp_path: Path) -> None:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     stats = tmp_path / "stats.json"
     trace = tmp_path / "trace.npz"
     server = Server("--scenario", str(scenario), "--listen", endpoint, "--duration", "1.0",
@@ -282,7 +240,7 @@ def test_realtime_runs_at_about_1khz(scenario: Path, tmp_path: Path) -> None:
 
 
 def test_realtime_missing_commands_hold_in_mon_and_fresh_commands_resume(scenario: Path) -> None:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     server = Server("--scenario", str(scenario), "--listen", endpoint, "--hold-after", "2")
     client = None
     seen: dict[str, list[JointState]] = {"answering": [], "silent": [], "again": []}
