@@ -29,12 +29,14 @@ from experiments.config import Experiment
 from protocol.robot import DT, limits
 from sim_server.plant import Plant
 
+EXPERIMENT_RATE_LIMIT = 1e6  # [Nm/s]: 1000 Nm per tick, never shapes the paper's transients
+
 
 def experiment_safety() -> SafetyChain:
     """The safety chain of experiment runs: the daemon's, with the rate limit opened to
     1000 Nm per tick so that it never shapes the paper's transients (the clamp, the finite check
     and the envelope guard stay as they are)."""
-    return SafetyChain(limits(), rate=1e6)
+    return SafetyChain(limits(), rate=EXPERIMENT_RATE_LIMIT)
 
 
 @dataclass

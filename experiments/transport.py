@@ -24,12 +24,11 @@ import numpy as np
 
 from experiments import metrics as metrics_mod
 from experiments.config import Experiment
-from experiments.runner import RunResult, write_run
+from experiments.runner import EXPERIMENT_RATE_LIMIT, RunResult, write_run
 from protocol.robot import DT
 from sim_server.scenarios import build_model, true_parameters
 
 TRANSPORTS = ("inproc", "zenoh", "fri")
-EXPERIMENT_RATE_LIMIT = 1e6  # [Nm/s], as experiments.runner.experiment_safety
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
