@@ -65,3 +65,15 @@ def test_mdot_minus_2c_is_skew_symmetric(nominal: NominalModel, rng) -> None:
         np.testing.assert_allclose(N, -N.T, atol=1e-6)
         x = rng.normal(size=7)
         assert abs(x @ N @ x) < 1e-6
+
+
+def test_regressor_calls_return_fresh_arrays(nominal: NominalModel, rng) -> None:
+    """Regressors keeps Pinocchio's result across calls without a copy: the bindings return by
+    value, so a later call must not overwrite an earlier result."""
+    reg = Regressors(nominal)
+    q, dq, ddq, _ = next(_states(rng))
+    first = reg.Y(q, dq, ddq)
+    kept = first.copy()
+    reg.Y(-q, 2 * dq, -ddq)
+    pin.computeKineticEnergyRegressor(nominal.model, nominal.data, q, dq)
+    np.testing.assert_array_equal(first, kept)

@@ -4,8 +4,10 @@
 - ``slotine_li(q, dq, dq_r, ddq_r)``: Y_r pi = M ddq_r + C(q, dq) dq_r + g (eq. 13), with the
   Christoffel-consistent C. Calling Y(q, dq_r, ddq_r) would give C(q, dq_r) dq_r instead and break
   the passivity argument (eq. 25). C(q, .) . is symmetric bilinear in its two velocity arguments,
-  so with c(v) = C(q, v) v + g = Y(q, v, 0) pi:
-      C(q, dq) dq_r = 1/4 [c(dq + dq_r) - c(dq - dq_r)]   (exact)
+  so C(q, dq) dq_r = 1/4 [C(v1) v1 - C(v2) v2] with v1 = dq + dq_r, v2 = dq - dq_r (exact), and
+  C(q, lambda v) lambda v = lambda^2 C(q, v) v. Two regressor calls give Y_r:
+      Y_r = 2 Y(q, v1 / sqrt(8), ddq_r / 2) - Y(q, v2 / 2, 0)
+  (Coriolis 2/8 C(v1) v1 - 1/4 C(v2) v2, inertia 2 M ddq_r / 2, gravity (2 - 1) g).
 - ``FilteredRegressor``: W and y of the prediction error (Section III-A), first-order low-pass
   filtered with time constant T, without measured acceleration.
 """
@@ -21,10 +23,16 @@ from daemon.control.model import N_PARAMS, NominalModel
 from protocol.robot import N_JOINTS
 
 _ZERO = np.zeros(N_JOINTS)
+_ZERO.setflags(write=False)
+_INV_SQRT8 = 1.0 / math.sqrt(8.0)
 
 
 class Regressors:
-    """Regressor evaluations on one Pinocchio model (reuses its data; not thread-safe)."""
+    """Regressor evaluations on one Pinocchio model (reuses its data; not thread-safe).
+
+    Pinocchio's Python bindings return the regressors by value: every call gives a fresh array,
+    so no copy is needed to keep one across calls.
+    """
 
     def __init__(self, nominal: NominalModel) -> None:
         self._model = nominal.model
@@ -32,17 +40,28 @@ class Regressors:
 
     def Y(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:  # noqa: N802
         """Y(q, dq, ddq) (7, 70), a fresh array."""
-        return pin.computeJointTorqueRegressor(self._model, self._data, q, dq, ddq).copy()
+        return pin.computeJointTorqueRegressor(self._model, self._data, q, dq, ddq)
+
+    def _two_calls(
+        self, q: np.ndarray, dq: np.ndarray, dq_r: np.ndarray, half_acc: np.ndarray
+    ) -> np.ndarray:
+        """Regressor of M(q) acc + C(q, dq) dq_r + g(q), a fresh (7, 70) array, from
+        half_acc = acc / 2: 2 Y(q, (dq + dq_r) / sqrt(8), acc / 2) - Y(q, (dq - dq_r) / 2, 0)."""
+        reg, m, d = pin.computeJointTorqueRegressor, self._model, self._data
+        v = dq + dq_r
+        v *= _INV_SQRT8
+        y = reg(m, d, q, v, half_acc)
+        y *= 2.0
+        np.subtract(dq, dq_r, out=v)
+        v *= 0.5
+        y -= reg(m, d, q, v, _ZERO)
+        return y
 
     def slotine_li(
         self, q: np.ndarray, dq: np.ndarray, dq_r: np.ndarray, ddq_r: np.ndarray
     ) -> np.ndarray:
         """Y_r (7, 70): Y_r pi = M(q) ddq_r + C(q, dq) dq_r + g(q)."""
-        y = self.Y(q, _ZERO, ddq_r)
-        y += 0.25 * pin.computeJointTorqueRegressor(self._model, self._data, q, dq + dq_r, _ZERO)
-        y -= 0.25 * pin.computeJointTorqueRegressor(self._model, self._data, q, dq - dq_r, _ZERO)
-        return y
-
+        return self._two_calls(q, dq, dq_r, 0.5 * ddq_r)
 
     def slotine_li_with_feedback(
         self, q: np.ndarray, dq: np.ndarray, dq_r: np.ndarray, ddq_r: np.ndarray,
@@ -50,14 +69,14 @@ class Regressors:
     ) -> tuple[np.ndarray, np.ndarray]:
         """For H = k M (uniform gain): (Y_H, Y_r^T s) with Y_H pi = Y_r pi - k M s.
 
-        Y_H = Y(q, 0, ddq_r - k s) + 1/4 [c(dq + dq_r) - c(dq - dq_r)] since Y(q, 0, .) is affine
-        in the acceleration; and Y_r^T s = Y_H^T s + k Y_M(s)^T s with Y_M(s)^T s = 2 dT/dpi,
-        T = s^T M s / 2 (Pinocchio's kinetic-energy regressor). No M_hat is needed.
+        Y_H is Y_r with the acceleration ddq_r - k s (Y(q, 0, .) is affine in the acceleration);
+        and Y_r^T s = Y_H^T s + k Y_M(s)^T s with Y_M(s)^T s = 2 dT/dpi, T = s^T M s / 2
+        (Pinocchio's kinetic-energy regressor). No M_hat is needed.
         """
-        y = self.Y(q, _ZERO, ddq_r - k * s)
-        y += 0.25 * pin.computeJointTorqueRegressor(self._model, self._data, q, dq + dq_r, _ZERO)
-        y -= 0.25 * pin.computeJointTorqueRegressor(self._model, self._data, q, dq - dq_r, _ZERO)
-        yrs = y.T @ s
+        half_acc = s * (-0.5 * k)
+        half_acc += 0.5 * ddq_r
+        y = self._two_calls(q, dq, dq_r, half_acc)
+        yrs = s @ y
         yrs += (2.0 * k) * pin.computeKineticEnergyRegressor(self._model, self._data, q, s)
         return y, yrs
 
