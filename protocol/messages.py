@@ -10,6 +10,7 @@ from enum import IntEnum
 
 import numpy as np
 
+from protocol.checks import all_finite
 from protocol.robot import N_JOINTS
 
 MESSAGE_VERSION = 1
@@ -40,15 +41,33 @@ class CommandMode(IntEnum):
     TORQUE = 1  # apply tau (controller's full torque, gravity included)
 
 
+_F8 = np.dtype(np.float64)
+_SESSION_STATES = {m.value: m for m in SessionState}
+_QUALITIES = {m.value: m for m in Quality}
+_COMMAND_MODES = {m.value: m for m in CommandMode}
+
+
 def joint_vector(name: str, value: object) -> np.ndarray:
     """A finite (7,) float64 read-only copy of ``value``; ValueError naming ``name`` otherwise."""
-    a = np.array(value, dtype=np.float64)
+    if type(value) is np.ndarray and value.dtype == _F8:  # the per-tick case: one copy
+        a = value.copy()
+    else:
+        a = np.array(value, dtype=np.float64)
     if a.shape != (N_JOINTS,):
         raise ValueError(f"{name}: shape {a.shape}, expected ({N_JOINTS},)")
-    if not np.all(np.isfinite(a)):
+    if not all_finite(a):
         raise ValueError(f"{name}: non-finite value")
     a.setflags(write=False)
     return a
+
+
+def _enum(kind: type[IntEnum], members: dict[int, IntEnum], value: object) -> IntEnum:
+    """``value`` as a member of ``kind`` (a dict lookup for ints; the constructor's ValueError
+    for anything else)."""
+    if type(value) is kind:
+        return value  # type: ignore[return-value]
+    member = members.get(value) if type(value) is int else None
+    return member if member is not None else kind(value)
 
 
 @dataclass(frozen=True)
@@ -68,8 +87,8 @@ class JointState:
     def __post_init__(self) -> None:
         for name in ("q", "dq", "tau_msr", "tau_ext"):
             object.__setattr__(self, name, joint_vector(f"JointState.{name}", getattr(self, name)))
-        object.__setattr__(self, "state", SessionState(self.state))
-        object.__setattr__(self, "quality", Quality(self.quality))
+        object.__setattr__(self, "state", _enum(SessionState, _SESSION_STATES, self.state))
+        object.__setattr__(self, "quality", _enum(Quality, _QUALITIES, self.quality))
 
     @property
     def t(self) -> float:
@@ -89,4 +108,4 @@ class TorqueCommand:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "tau", joint_vector("TorqueCommand.tau", self.tau))
-        object.__setattr__(self, "mode", CommandMode(self.mode))
+        object.__setattr__(self, "mode", _enum(CommandMode, _COMMAND_MODES, self.mode))

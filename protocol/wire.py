@@ -21,7 +21,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from protocol.checks import checked_int
+from protocol.checks import all_finite, checked_int
 from protocol.messages import (
     MESSAGE_VERSION,
     CommandMode,
@@ -117,19 +117,13 @@ def encode_command(command: TorqueCommand) -> bytes:
     )
 
 
-def _all_finite(a: np.ndarray) -> bool:
-    """Every element finite. A sum is finite only if every term is (cheaper than np.isfinite on
-    small arrays); an overflowing sum of finite terms falls through to the exact check."""
-    return math.isfinite(sum(a.ravel().tolist())) or bool(np.isfinite(a).all())
-
-
 def _enc_array(name: str, value: np.ndarray) -> msgpack.ExtType:
     if value.dtype.kind not in "fiu":
         raise ValueError(f"{name}: array dtype {value.dtype}, expected a real number dtype")
     if value.ndim > _MAX_NDIM:
         raise ValueError(f"{name}: {value.ndim} dimensions, at most {_MAX_NDIM}")
     a = np.ascontiguousarray(value, dtype=_F8)
-    if not _all_finite(a):
+    if not all_finite(a):
         raise ValueError(f"{name}: non-finite value")
     head = struct.pack(f"<B{a.ndim}I", a.ndim, *a.shape)
     return msgpack.ExtType(ARRAY_EXT, head + a.tobytes())
@@ -305,7 +299,7 @@ def _dec_array(name: str, ext: msgpack.ExtType) -> np.ndarray:
     a = np.frombuffer(raw, dtype=_F8, offset=start)
     if ndim != 1:
         a = a.reshape(shape)
-    if not _all_finite(a):
+    if not all_finite(a):
         raise DecodeError(f"{name}: non-finite value")
     return a
 
