@@ -214,6 +214,7 @@ def _serve(args: argparse.Namespace, plant: Plant, frontend: Any, link: LinkQual
         for s, handler in previous.items():
             signal.signal(s, handler)
     summary["scenario"] = name
+    summary["truth_published"] = getattr(truth, "published", 0)
     if args.trace is not None:
         server.write_trace(args.trace)
     print(json.dumps(summary), flush=True)

@@ -60,13 +60,19 @@ def open_session(listen: str = keys.SERVER_ENDPOINT) -> zenoh.Session:
 class TruthPublisher:
     """Ground truth on ``truth_key(robot)`` each cycle: an encoded status map with t_ns, seq,
     tau_ext [Nm], q [rad], dq [rad/s] (true state, no noise), stopped, limit_exceeded and the
-    session state (int). The controller never reads it."""
+    session state (int). The controller never reads it. Published only while a subscriber
+    matches the key (checked per cycle: ~1 us against ~60 us for encoding and sending it);
+    ``published`` counts the messages sent."""
 
     def __init__(self, session: zenoh.Session, plant: Plant, robot: str = keys.DEFAULT_ROBOT):
         self.plant = plant
+        self.published = 0
         self._pub = session.declare_publisher(keys.truth_key(robot), express=True)
 
     def __call__(self, seq: int, state: SessionState) -> None:
+        if not self._pub.matching_status.matching:
+            return
+        self.published += 1
         p = self.plant
         self._pub.put(
             encode_status(

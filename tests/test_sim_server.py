@@ -209,6 +209,7 @@ def test_lockstep_one_tick_per_command_bad_input_dropped_hold_holds(scenario: Pa
     assert summary["late"] == 0 and summary["missed"] == 0
     assert summary["republished"] >= 1
     assert summary["held_cycles"] == 50
+    assert summary["truth_published"] >= 200  # the client subscribes to the ground truth
     assert summary["stopped"] is False and summary["state"] == "CMD"
     assert summary["rtt_p50_us"] > 0 and summary["rtt_max_us"] >= summary["rtt_p99_us"]
 

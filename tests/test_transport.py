@@ -40,6 +40,7 @@ def _converged(m: dict) -> None:
 def test_zenoh_run_converges(zenoh_run) -> None:
     _converged(zenoh_run.metrics)
     assert zenoh_run.metrics["server"]["cycles"] == int(DURATION * 1000)
+    assert zenoh_run.metrics["server"]["truth_published"] == 0  # nobody listened to the truth
 
 
 def test_zenoh_trace_equals_inproc_trace(zenoh_run, inproc) -> None:
