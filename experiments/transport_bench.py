@@ -6,7 +6,12 @@ FRI 1.x, with `eava sim` and `eava daemon` as two processes on 127.0.0.1.
 - realtime.<transport>: the server at 1 kHz on absolute deadlines for ``seconds``:
   in_time_fraction (cycles answered before the next cycle, counted from the first answer),
   rtt_p50_us / rtt_p99_us / rtt_max_us (state sent -> answering command received, at the
-  server), worst_late_us (the largest round trip beyond one period; 0 if none), and the counts.
+  server), worst_late_us (the largest round trip beyond one period; 0 if none), and the counts;
+- realtime_floor.{udp,zenoh}: the same figures for a bare echo: this process sends a payload of
+  the state's size at 1 kHz on the server's clock and another process sends one back at once,
+  with no simulation and no controller (UDP: a blocking ``recvfrom`` loop; Zenoh: a subscriber
+  callback that publishes the answer, the sockets and threads the fronts use). It is what the
+  machine and the transport cost by themselves: the real-time figures cannot beat it.
 """
 
 from __future__ import annotations
@@ -88,15 +93,162 @@ def realtime(transport: str, seconds: float = 30.0) -> dict[str, Any]:
     }
 
 
+def _rtt_figures(rtt_us: np.ndarray) -> dict[str, Any]:
+    """in_time_fraction and round-trip percentiles of per-cycle round trips [us] (NaN: no
+    answer)."""
+    answered = rtt_us[np.isfinite(rtt_us)]
+    return {
+        "cycles": int(rtt_us.size),
+        "in_time_fraction": float(np.count_nonzero(answered <= PERIOD_US)) / max(1, rtt_us.size),
+        "missed": int(rtt_us.size - answered.size),
+        "rtt_p50_us": float(np.percentile(answered, 50)) if answered.size else None,
+        "rtt_p99_us": float(np.percentile(answered, 99)) if answered.size else None,
+        "rtt_max_us": float(answered.max()) if answered.size else None,
+        "worst_late_us": float(max(0.0, answered.max() - PERIOD_US)) if answered.size else None,
+    }
+
+
+_UDP_ECHO = """
+import socket, sys
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.bind(("127.0.0.1", 0))
+print(s.getsockname()[1], flush=True)
+buf = bytearray(2048)
+while True:
+    n, addr = s.recvfrom_into(buf)
+    s.sendto(buf[:376], addr)
+"""
+
+_ZENOH_ECHO = """
+import sys, threading, zenoh
+from protocol import keys
+s = zenoh.open(keys.zenoh_config("peer", connect=sys.argv[1]))
+pub = s.declare_publisher("eava/floor/pong", priority=zenoh.Priority.REAL_TIME, express=True)
+sub = s.declare_subscriber("eava/floor/ping", lambda smp: pub.put(smp.payload.to_bytes()))
+print("ready", flush=True)
+threading.Event().wait()
+"""
+
+STATE_BYTES = {"udp": 916, "zenoh": 260}  # an FRI MSR; a msgpack JointState
+
+
+def realtime_floor(transport: str, seconds: float = 10.0) -> dict[str, Any]:
+    """1 kHz ping-pong with a bare echo process over ``transport`` ("udp" or "zenoh")."""
+    import select
+    import socket
+    import threading
+
+    from sim_server.clock import PERIOD_NS, Clock
+
+    n = max(1, round(seconds * 1000))
+    rtt = np.full(n, np.nan)
+    payload = bytearray(STATE_BYTES[transport])  # bytes 0-3: the cycle, echoed back
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    root = str(Path(__file__).resolve().parents[1])
+    if transport == "udp":
+        echo = subprocess.Popen([sys.executable, "-c", _UDP_ECHO], stdout=subprocess.PIPE,
+                                text=True, env=env, cwd=root)
+    else:
+        import zenoh
+
+        from experiments.transport import free_port
+        from protocol import keys
+
+        locator = f"tcp/127.0.0.1:{free_port()}"
+        session = zenoh.open(keys.zenoh_config("peer", listen=[locator]))
+        echo = subprocess.Popen([sys.executable, "-c", _ZENOH_ECHO, locator],
+                                stdout=subprocess.PIPE, text=True, env=env, cwd=root)
+    try:
+        assert echo.stdout is not None
+        line = echo.stdout.readline().strip()
+        if transport == "udp":
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sock.bind(("127.0.0.1", 0))
+            sock.setblocking(False)
+            peer = ("127.0.0.1", int(line))
+            buf = bytearray(2048)
+
+            def send() -> None:
+                sock.sendto(payload, peer)
+
+            def wait(until_ns: int) -> int | None:
+                while True:
+                    remaining = until_ns - time.monotonic_ns()
+                    if remaining <= 0 or not select.select([sock], [], [], remaining * 1e-9)[0]:
+                        return None
+                    try:
+                        sock.recvfrom_into(buf)
+                    except BlockingIOError:
+                        continue
+                    if buf[:4] == payload[:4]:  # not a late answer to an earlier cycle
+                        return time.monotonic_ns()
+        else:
+            cond = threading.Condition()
+            got: list[int] = []
+
+            def on_pong(sample: Any) -> None:
+                t = time.monotonic_ns()
+                with cond:
+                    if sample.payload.to_bytes()[:4] == payload[:4]:  # not a late answer
+                        got.append(t)
+                        cond.notify()
+
+            pub = session.declare_publisher("eava/floor/ping", priority=zenoh.Priority.REAL_TIME,
+                                            express=True)
+            sub = session.declare_subscriber("eava/floor/pong", on_pong)
+            end = time.monotonic() + 10.0
+            while not pub.matching_status.matching and time.monotonic() < end:
+                time.sleep(0.01)
+            time.sleep(0.2)  # the echo's publisher reaches our subscriber
+
+            def send() -> None:
+                with cond:
+                    got.clear()
+                pub.put(bytes(payload))
+
+            def wait(until_ns: int) -> int | None:
+                with cond:
+                    while not got:
+                        remaining = until_ns - time.monotonic_ns()
+                        if remaining <= 0:
+                            return None
+                        cond.wait(remaining * 1e-9)
+                    return got[0]
+
+        clock = Clock(PERIOD_NS)
+        for k in range(n):
+            clock.wait()
+            payload[:4] = k.to_bytes(4, "little")
+            t0 = time.monotonic_ns()
+            send()
+            t1 = wait(clock.next_ns)
+            if t1 is not None:
+                rtt[k] = (t1 - t0) * 1e-3
+        if transport == "zenoh":
+            sub.undeclare()
+            pub.undeclare()
+    finally:
+        echo.kill()
+        echo.wait()
+        if transport == "zenoh":
+            session.close()
+    return {"seconds": seconds, **_rtt_figures(rtt)}
+
+
 def run(res: dict[str, Any], seconds: float = 60.0) -> dict[str, Any]:
     """The transport part of ``eava bench``."""
-    out: dict[str, Any] = {"lockstep_speed": dict(res.get("lockstep_speed", {})), "realtime": {}}
+    out: dict[str, Any] = {"lockstep_speed": dict(res.get("lockstep_speed", {})), "realtime": {},
+                           "realtime_floor": {}}
     for tr in ("zenoh", "fri"):
         out["lockstep_speed"][tr] = lockstep_speed(tr)
         out["realtime"][tr] = realtime(tr, seconds)
+    for tr in ("udp", "zenoh"):
+        out["realtime_floor"][tr] = realtime_floor(tr, seconds)
     return out
 
 
 if __name__ == "__main__":
     secs = float(sys.argv[1]) if len(sys.argv) > 1 else 10.0
-    print(json.dumps({t: realtime(t, secs) for t in ("zenoh", "fri")}, indent=2))
+    what = sys.argv[2:] or ["zenoh", "fri"]
+    print(json.dumps({t: realtime_floor(t.removeprefix("floor-"), secs) if t.startswith("floor-")
+                      else realtime(t, secs) for t in what}, indent=2))

@@ -19,3 +19,14 @@ def test_bench_json_has_the_contract_keys() -> None:
     assert d["lockstep_speed"]["inproc"] > 0
     assert isinstance(d["telemetry_us_per_tick"], float)
     assert d["machine"]["cores"] >= 1 and "python" in d["machine"]
+
+
+def test_realtime_floor_echoes_over_udp_and_zenoh() -> None:
+    from experiments.transport_bench import realtime_floor
+
+    for transport in ("udp", "zenoh"):
+        f = realtime_floor(transport, seconds=0.3)
+        assert f["cycles"] == 300
+        assert 0.0 <= f["in_time_fraction"] <= 1.0
+        assert f["missed"] < 300, f  # the echo answered (timing itself is not asserted)
+        assert f["rtt_p50_us"] > 0 and f["rtt_max_us"] >= f["rtt_p99_us"] >= f["rtt_p50_us"]
