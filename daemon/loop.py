@@ -111,6 +111,7 @@ class ControlLoop:
         self._answer_ns = 0
         self._applied = np.zeros(N_JOINTS)
         self._zero = np.zeros(N_JOINTS)
+        self._work = np.zeros(N_JOINTS)
 
     @property
     def _active(self) -> bool:
@@ -186,7 +187,10 @@ class ControlLoop:
         tau = ctrl.step(t, state.q, state.dq, self._applied)
         if self.trace is not None:
             self.trace.record(t, state.q, state.dq, ctrl.diag, state.tau_ext)
-        over = not np.all(np.abs(tau) <= self._tau_max)  # also True for NaN
+        w = self._work
+        np.abs(tau, out=w)
+        w -= self._tau_max
+        over = not w.max() <= 0.0  # also True for NaN (max propagates it)
         if over:
             s.limit_exceeded = True
             if self.on_limit == "stop":

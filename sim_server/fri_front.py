@@ -121,6 +121,7 @@ class FriFrontend:
         self._mass = np.zeros((self._m.nv, self._m.nv))
         self._grav = np.zeros(self._m.nv)
         self._zero = np.zeros(N_JOINTS)
+        self._work = np.zeros(N_JOINTS)
         # Per-cycle values (set by publish).
         self._msr_seq = 0
         self._n_msr = 0
@@ -276,13 +277,16 @@ class FriFrontend:
     # --- session -----------------------------------------------------------------------------
 
     def _mirrors(self, cmd: fri.FriCmd) -> bool:
-        return bool(np.all(np.abs(cmd.jnt_pos - self._cmd_pos) <= self.mirror_tol))
+        w = self._work
+        np.subtract(cmd.jnt_pos, self._cmd_pos, out=w)
+        np.abs(w, out=w)
+        return bool(w.max() <= self.mirror_tol)  # False for NaN (max propagates it)
 
     def _torque(self, cmd: fri.FriCmd) -> np.ndarray:
         """The commanded part of the joint-impedance torque (without the gravity model) [Nm]."""
         tau = cmd.add_jnt_trq if cmd.cmd_flags & fri.FRI_CMD_JNTTRQ else self._zero
         k = cmd.jnt_stiffness
-        if np.any(k != 0.0) or np.any(cmd.jnt_damping != 0.0):
+        if k.any() or cmd.jnt_damping.any():  # NaN counts as nonzero, as in k != 0
             d = 2.0 * cmd.jnt_damping * np.sqrt(np.maximum(k, 0.0) * self._m_diag)
             tau = tau + k * (cmd.jnt_pos - self._cmd_pos) - d * self._dq
         return tau
