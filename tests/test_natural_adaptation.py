@@ -125,3 +125,19 @@ def test_parameters_of_pseudo_inertias_are_consistent(nominal, rng) -> None:
     na = NaturalAdaptation(nominal.pi_nominal, np.ones(7, dtype=bool), 0.3, 1e-3)
     na.step(rng.normal(size=70) * 1e3)
     np.testing.assert_allclose(parameters(na.pseudo_inertias()).reshape(-1), na.pi_hat)
+
+
+def test_one_adapted_link_steps_like_the_batched_form(nominal, rng) -> None:
+    """The plain 4x4 path (one adapted link) agrees with the batched path on that link."""
+    one = np.zeros(7, dtype=bool)
+    one[6] = True
+    single = NaturalAdaptation(nominal.pi_nominal, one, 0.3, 1e-3)
+    batched = NaturalAdaptation(nominal.pi_nominal, np.ones(7, dtype=bool), 0.3, 1e-3)
+    for scale in (1e1, 1e3, 1e4):
+        l = np.zeros(70)
+        l[60:] = scale * rng.normal(size=10)  # other links: L = 0, so their step is exp(0) = I
+        d_single, d_batched = single.step(l), batched.step(l)
+        assert abs(d_single - d_batched) <= 1e-12 * abs(d_batched)
+        np.testing.assert_allclose(single.pi_hat, batched.pi_hat, rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose(single.pseudo_inertias()[0], batched.pseudo_inertias()[6],
+                                   rtol=1e-13, atol=1e-15)

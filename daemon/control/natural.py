@@ -46,25 +46,28 @@ _EYE4.setflags(write=False)
 
 
 def exp_step(x: np.ndarray) -> tuple[np.ndarray, float]:
-    """exp(X) for a batch of symmetric X (n, 4, 4), and sum_i D_M of the step Pi -> F e^{2X} F^T.
+    """exp(X) for symmetric X, a batch (n, 4, 4) or one (4, 4), and sum_i D_M of the step
+    Pi -> F e^{2X} F^T.
 
     Frobenius norm bounds the spectral norm, so the series bound holds per matrix.
     """
-    norm = math.sqrt(float(np.vdot(x, x)))
-    eye = _EYE4 if x.shape[-1] == 4 else np.eye(x.shape[-1])
+    norm2 = float(np.vdot(x, x))  # = tr(X^2) summed over the batch (X symmetric)
+    norm = math.sqrt(norm2)
     if norm > _SERIES_MAX_NORM:  # exact path for large steps
         w, v = np.linalg.eigh(x)
         w = np.clip(w, -MAX_LOG_STEP, MAX_LOG_STEP)
         e = (v * np.exp(w)[..., None, :]) @ np.swapaxes(v, -1, -2)
         return e, float(np.sum(2.0 * w + np.expm1(-2.0 * w)))
     order = _series_order(norm)
-    e = eye + x
-    power = x
-    d_m = 0.0
-    fact = 1.0
-    for j in range(2, order + 1):
+    two_d = x.ndim == 2  # ndarray.dot costs half of matmul on one 4x4; a batch needs matmul
+    e = (_EYE4 if x.shape[-1] == 4 else np.eye(x.shape[-1])) + x
+    power = x.dot(x) if two_d else x @ x  # X^2
+    d_m = 2.0 * norm2  # j = 2 term of (-2)^j tr(X^j) / j!
+    e += power * 0.5
+    fact = 2.0
+    for j in range(3, order + 1):
         d_m += (-2.0) ** j * float(np.vdot(power, x)) / (fact * j)  # tr(X^j) = <X^(j-1), X>
-        power = power @ x
+        power = power.dot(x) if two_d else power @ x
         fact *= j
         e += power * (1.0 / fact)
     return e, d_m
@@ -103,7 +106,7 @@ class NaturalAdaptation:
                     f"(pseudo-inertia eigenvalue {eig.min():.3g} <= 0)"
                 )
             self.F = np.linalg.cholesky(P0)
-        self._scale = -0.5 * self.gamma * self.dt
+        self._lmap = _LMAP * (-0.5 * self.gamma * self.dt)  # l -> -gamma dt / 2 L
         # columns of l that belong to the adapted links (a slice when contiguous)
         self._lsel: slice | np.ndarray = (
             slice(10 * self._sel.start, 10 * self._sel.stop)
@@ -123,18 +126,28 @@ class NaturalAdaptation:
 
     def step(self, l: np.ndarray) -> float:
         """One step of eq. 6 with l (70,) = Y_r^T s + kappa W^T y_tilde (eq. 15); returns the
-        summed pseudo-distance Delta D_M between the estimates before and after the step."""
+        summed pseudo-distance Delta D_M between the estimates before and after the step.
+
+        One adapted link (the usual case) takes plain 4x4 products (ndarray.dot costs half of a
+        batched matmul at this size); several take the batched (n, 4, 4) form."""
         if not self.active:
             return 0.0
-        L = (l[self._lsel].reshape(self._n_sel, 10) @ _LMAP).reshape(self._n_sel, 4, 4)
-        # X is symmetric up to rounding; Pi = F F^T stays SPD for any nonsingular F regardless
+        # X = -gamma dt / 2 F^T L F with the factor folded into the map l -> L; X is symmetric
+        # up to rounding, and Pi = F F^T stays SPD for any nonsingular F regardless
+        if self._n_sel == 1:
+            F = self.F[0]
+            x = F.T.dot(l[self._lsel].dot(self._lmap).reshape(4, 4)).dot(F)
+            e, d_m = exp_step(x)
+            F = F.dot(e)
+            self.F = F[None]
+            self.pi_hat[self._lsel] = F.dot(F.T).ravel().dot(_PHI_INV)
+            return d_m
+        L = (l[self._lsel].reshape(self._n_sel, 10).dot(self._lmap)).reshape(self._n_sel, 4, 4)
         F = self.F
-        Ft = F.transpose(0, 2, 1)
-        x = (Ft @ L) @ F
-        x *= self._scale
+        x = (F.transpose(0, 2, 1) @ L) @ F
         e, d_m = exp_step(x)
         F = F @ e
         self.F = F
         P = F @ F.transpose(0, 2, 1)
-        self._pi_links[self._sel] = P.reshape(self._n_sel, 16) @ _PHI_INV
+        self._pi_links[self._sel] = P.reshape(self._n_sel, 16).dot(_PHI_INV)
         return d_m
