@@ -127,3 +127,19 @@ def test_uncertainty_measure_eq_19() -> None:
     Q = np.ones(N)
     assert uncertainty(yt, y, Q, 1.0) == pytest.approx(7.0 / (28.0 + 1.0))
     assert uncertainty(np.zeros(N), y, Q, 1.0) == 0.0
+
+
+@pytest.mark.parametrize("with_reference", [True, False])
+def test_advance_takes_the_exact_step_of_eq_12(with_reference: bool) -> None:
+    """sigma <- max(sigma exp(dt (K_sl - E K_sh)), floor) with the E of the last reference() (or
+    the held E when advance runs alone)."""
+    b = _blending(sigma0=0.01, floor=0.009, dt=0.05)
+    q = np.linspace(0.0, 0.3, N)  # E from 1 (sigma decays) to << 5 / K_sh (sigma grows)
+    if with_reference:
+        b.reference(q, np.ones(N), np.zeros(N), np.zeros(N), psi=0.02)
+    E, sigma = b.E.copy(), b.sigma.copy()
+    b.advance(0.02)
+    expected = np.maximum(sigma * np.exp(0.05 * (5.0 - E * TUNED.k_sigma_high)), 0.009)
+    np.testing.assert_allclose(b.sigma, expected, rtol=1e-14)
+    if with_reference:
+        assert np.any(b.sigma > 0.01) and np.any(b.sigma == 0.009)  # grown, and floored

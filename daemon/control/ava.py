@@ -76,27 +76,36 @@ class Blending:
         self.sigma0 = float(sigma0)
         self.sigma_floor = float(sigma_floor)
         self.constant = constant
-        # Python-float copies for the per-joint loop in reference()
-        self._sb2 = self.sb2.tolist()
-        self._k = self.K.tolist()
-        self._ksl = self.K_sl.tolist()
-        self._ksh = self.K_sh.tolist()
-        self._a = self.a.tolist()
-        self._kg = np.broadcast_to(v_g.K_g, self.K.shape).tolist()
-        self._tau_bar = None if v_g.tau_bar is None else v_g.tau_bar.tolist()
-        self._kgb = None if v_g.K_g_bar is None else v_g.K_g_bar.tolist()
+        # per-joint Python-float constants for the loop in reference():
+        # (sb^2, K, K_s^l, K_s^h, a, K_g, K - K_g, tau_bar, K_g_bar); the last two None if linear
+        kg = np.broadcast_to(v_g.K_g, self.K.shape).astype(float)
+        tb: list[float | None] = [None] * len(kg)
+        kgb: list[float | None] = [None] * len(kg)
+        if v_g.tau_bar is not None and v_g.K_g_bar is not None:
+            tb = np.broadcast_to(v_g.tau_bar, self.K.shape).tolist()
+            kgb = np.broadcast_to(v_g.K_g_bar, self.K.shape).tolist()
+        self._joints = list(zip(
+            self.sb2.tolist(), self.K.tolist(), self.K_sl.tolist(), self.K_sh.tolist(),
+            self.a.tolist(), kg.tolist(), (self.K - kg).tolist(), tb, kgb, strict=True,
+        ))
+        self._dt_ksl = self.dt * self.K_sl
+        self._dt_ksh = self.dt * self.K_sh
         n = self.K.shape[0]
+        self._n = n
         self.sigma = np.full(n, self.sigma0)
         self.psi_star = 0.0
         self.E = np.ones(n)
         self.E_star = np.ones(n)
+        self._sigma_next: np.ndarray | None = None
 
     def reset(self) -> None:
-        """Back to sigma(0) = sigma0, psi*(0) = 0."""
-        self.sigma[:] = self.sigma0
+        """Back to sigma(0) = sigma0, psi*(0) = 0 (fresh arrays: earlier ones may be held)."""
+        n = self._n
+        self.sigma = np.full(n, self.sigma0)
         self.psi_star = 0.0
-        self.E[:] = 1.0
-        self.E_star[:] = 1.0
+        self.E = np.ones(n)
+        self.E_star = np.ones(n)
+        self._sigma_next = None
 
     def reference(
         self,
@@ -106,55 +115,62 @@ class Blending:
         ddq_d: np.ndarray,
         psi: float,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """dq_r (8) and ddq_r (14) at the current sigma, psi*; sets E, E_star. psi: eq. 19 now.
+        """dq_r (8) and ddq_r (14) at the current sigma, psi*; sets E, E_star (fresh arrays).
+        psi: eq. 19 now.
 
         Per joint on Python floats: for 7-vectors one loop is several times cheaper than the
         ~40 numpy calls the vectorized form needs (tests check it against the closed forms).
+        The same loop takes the step of eq. 12 that ``advance`` applies (E is known here).
         """
         if self.constant:
             return dq_d - self.K * q_tilde, ddq_d - self.K * dq_tilde
-        dpsi_star = (psi - self.psi_star) / self.T_psi  # (18)
         psi_star = self.psi_star
-        vg_lin = self.v_g.tau_bar is None
-        E, E_star, dq_r, ddq_r = [], [], [], []
-        for i, (qt, dqt, sig, sb2, k, ksl, ksh, a, kg, dqd, ddqd) in enumerate(
-            zip(
-                q_tilde.tolist(), dq_tilde.tolist(), self.sigma.tolist(), self._sb2, self._k,
-                self._ksl, self._ksh, self._a, self._kg, dq_d.tolist(), ddq_d.tolist(),
-                strict=True,
-            )
+        half_dpsi_star = 0.5 * (psi - psi_star) / self.T_psi  # (18), halved for (31)
+        dt = self.dt
+        floor = self.sigma_floor
+        exp = math.exp
+        E, E_star, dq_r, ddq_r, sigma_next = [], [], [], [], []
+        for qt, dqt, sig, dqd, ddqd, (sb2, k, ksl, ksh, a, kg, kmg, tb, kgb) in zip(
+            q_tilde.tolist(), dq_tilde.tolist(), self.sigma.tolist(), dq_d.tolist(),
+            ddq_d.tolist(), self._joints, strict=True,
         ):
             q2 = qt * qt
             den = sb2 + sig * sig
-            e = math.exp(-0.5 * q2 / den)  # (10)-(11)
+            e = exp(-0.5 * q2 / den)  # (10)-(11)
             den_s = den + a * psi_star
-            es = math.exp(-0.5 * q2 / den_s)  # (16)-(17)
-            dsig = (ksl - e * ksh) * sig  # (12)
-            du = qt * dqt / den_s - q2 * (2.0 * sig * dsig + a * dpsi_star) / (
-                2.0 * den_s * den_s
-            )  # (31)
-            des = -es * du
-            if vg_lin:
-                vg, dvg = -kg * qt, -kg
-            else:
-                assert self._tau_bar is not None and self._kgb is not None
-                tb, kgb = self._tau_bar[i], self._kgb[i]
+            es = exp(-0.5 * q2 / den_s)  # (16)-(17)
+            r = ksl - e * ksh  # (12): d/dt sigma = r sigma
+            # (31): dE*/dt = -E* du, du = q~ dq~ / den* - q~^2 (sigma dsigma + a dpsi*/2) / den*^2
+            es_du = es * (qt * dqt - q2 * (r * sig * sig + a * half_dpsi_star) / den_s) / den_s
+            if tb is None:  # linear v_g = -K_g q~: (8), (14) with K q~ + v_g = (K - K_g) q~
+                g = kg + es * kmg  # E* K + (1 - E*) K_g
+                dq_r.append(dqd - g * qt)  # (8)
+                ddq_r.append(ddqd + es_du * kmg * qt - g * dqt)  # (14)
+            else:  # saturated v_g (footnote 2)
                 th = math.tanh(kg * qt / tb)
                 vg, dvg = -tb * th - kgb * qt, -kg * (1.0 - th * th) - kgb
-            kq = k * qt
+                kq = k * qt
+                dq_r.append(dqd - es * kq + (1.0 - es) * vg)  # (8)
+                ddq_r.append(ddqd + es_du * (kq + vg) - es * k * dqt + (1.0 - es) * dvg * dqt)
             E.append(e)
             E_star.append(es)
-            dq_r.append(dqd - es * kq + (1.0 - es) * vg)  # (8)
-            ddq_r.append(ddqd - des * (kq + vg) - es * k * dqt + (1.0 - es) * dvg * dqt)  # (14)
-        self.E = np.array(E)
-        self.E_star = np.array(E_star)
-        return np.array(dq_r), np.array(ddq_r)
+            sn = sig * exp(dt * r)  # (12) over one step, E held
+            sigma_next.append(floor if sn < floor else sn)
+        out = np.array((E, E_star, dq_r, ddq_r, sigma_next))
+        self.E, self.E_star, self._sigma_next = out[0], out[1], out[4]
+        return out[2], out[3]
 
     def advance(self, psi: float) -> None:
-        """Integrate sigma (12) and psi* (18) over one step, exactly for E, psi held constant."""
+        """Integrate sigma (12) and psi* (18) over one step, exactly for E, psi held constant.
+        sigma is replaced by a fresh array (earlier ones may be held)."""
         if self.constant:
             return
-        self.sigma *= np.exp(self.dt * (self.K_sl - self.E * self.K_sh))
-        if self.sigma_floor > 0.0:
-            np.maximum(self.sigma, self.sigma_floor, out=self.sigma)
+        if self._sigma_next is not None:  # taken by reference() from the same E
+            self.sigma = self._sigma_next
+            self._sigma_next = None
+        else:
+            sigma = self.sigma * np.exp(self._dt_ksl - self.E * self._dt_ksh)
+            if self.sigma_floor > 0.0:
+                np.maximum(sigma, self.sigma_floor, out=sigma)
+            self.sigma = sigma
         self.psi_star = self.beta * self.psi_star + (1.0 - self.beta) * psi
