@@ -132,3 +132,20 @@ def test_adaptation_drive_equals_slotine_li_regressor_transpose(nominal, rng) ->
     M = nominal.mass_matrix(q)
     np.testing.assert_allclose(y_h @ nominal.pi_nominal,
                                y_r @ nominal.pi_nominal - 10.0 * M @ s, atol=1e-9)
+
+
+@pytest.mark.parametrize("kind", ["ca", "ava", "ca-eava"])
+def test_arrays_handed_out_are_not_mutated_by_later_ticks(kind: str) -> None:
+    """The Diagnostics contract: arrays are replaced, never mutated, so holders keep a tick."""
+    c = _ctrl(kind)
+    names = ("q_d", "dq_d", "s", "tau", "E", "E_star", "sigma", "y_tilde", "y", "pi_hat")
+    held = []
+    for k in range(30):
+        tau = c.step(k * 1e-3, Q0 + 0.2 * np.sin(k), np.full(7, 0.1 * np.cos(k)))
+        arrays = [tau] + [getattr(c.diag, n) for n in names]
+        held.append((arrays, [a.copy() for a in arrays]))
+        if k == 20:
+            c.reset()
+    for arrays, copies in held:
+        for a, b in zip(arrays, copies, strict=True):
+            np.testing.assert_array_equal(a, b)

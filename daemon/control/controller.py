@@ -74,6 +74,7 @@ class AdaptiveController:
         self._k_sqrt = np.sqrt(cfg.K)
         self._k_uniform = float(cfg.K[0]) if np.all(cfg.K == cfg.K[0]) else None
         self._q_identity = bool(np.all(cfg.Q == 1.0))
+        self._kappa = np.array(cfg.kappa)  # 0-d: numpy takes it faster than a Python float
         self.diag = Diagnostics()
         self.reset()
 
@@ -108,45 +109,48 @@ class AdaptiveController:
     def step(
         self, t: float, q: np.ndarray, dq: np.ndarray, tau_applied: np.ndarray | None = None
     ) -> np.ndarray:
-        """One control tick at time t [s] with measured q [rad], dq [rad/s]; returns tau [Nm]."""
+        """One control tick at time t [s] with measured q [rad], dq [rad/s]; returns tau [Nm].
+
+        Every array it hands out (tau, and those in ``diag``) is fresh each tick."""
         cfg = self.cfg
-        pi_hat = self.adaptation.pi_hat
+        adaptation = self.adaptation
+        blending = self.blending
+        pi_hat = adaptation.pi_hat
         filt = self.filtered
         filt.update(q, dq, self._tau_prev if tau_applied is None else tau_applied)
-        y_tilde = filt.W @ pi_hat
-        y_tilde -= filt.y  # prediction error
+        W, y = filt.W, filt.y
+        y_tilde = W.dot(pi_hat)
+        y_tilde -= y  # prediction error
         if self._q_identity:  # (19) with Q = I
-            psi = float(y_tilde @ y_tilde) / (float(filt.y @ filt.y) + cfg.y_bar)
+            psi = float(y_tilde.dot(y_tilde)) / (float(y.dot(y)) + cfg.y_bar)
         else:
-            psi = uncertainty(y_tilde, filt.y, cfg.Q, cfg.y_bar)
+            psi = uncertainty(y_tilde, y, cfg.Q, cfg.y_bar)
         q_d, dq_d, ddq_d = self.trajectory(t)
-        q_tilde = q - q_d
-        dq_r, ddq_r = self.blending.reference(q_tilde, dq - dq_d, dq_d, ddq_d, psi)
+        dq_r, ddq_r = blending.reference(q - q_d, dq - dq_d, dq_d, ddq_d, psi)
         s = dq - dq_r
         d = self.diag
         d.pi_hat = pi_hat.copy()
         k = self._k_uniform
         if k is not None:  # (13) with H = k M_hat, folded into one regressor (no M_hat needed)
             y_h, yr_s = self.regressors.slotine_li_with_feedback(q, dq, dq_r, ddq_r, s, k)
-            tau = y_h @ pi_hat
+            tau = y_h.dot(pi_hat)
         else:  # H = K^1/2 M_hat K^1/2
             y_r = self.regressors.slotine_li(q, dq, dq_r, ddq_r)
-            if self.adaptation.active:
-                self.nominal.set_parameters(pi_hat, self.adaptation.links)
+            if adaptation.active:
+                self.nominal.set_parameters(pi_hat, adaptation.links)
             m_hat = self.nominal.mass_matrix(q)
             ks = self._k_sqrt
-            tau = y_r @ pi_hat - ks * (m_hat @ (ks * s))
-            yr_s = y_r.T @ s
-        if self.adaptation.active:
-            l = yr_s
-            l += cfg.kappa * (filt.W.T @ y_tilde)  # (15)
-            d.dDM = self.adaptation.step(l)
-        self.blending.advance(psi)
+            tau = y_r.dot(pi_hat) - ks * m_hat.dot(ks * s)
+            yr_s = s.dot(y_r)
+        if adaptation.active:
+            l = (y_tilde * self._kappa).dot(W)  # (15)
+            l += yr_s
+            d.dDM = adaptation.step(l)
+        blending.advance(psi)
         d.t = t
         d.q_d, d.dq_d, d.s, d.tau = q_d, dq_d, s, tau
-        d.E, d.E_star = self.blending.E, self.blending.E_star
-        d.sigma = self.blending.sigma.copy()
-        d.y_tilde, d.y = y_tilde, filt.y.copy()
-        d.psi, d.psi_star = psi, self.blending.psi_star
+        d.E, d.E_star, d.sigma = blending.E, blending.E_star, blending.sigma
+        d.y_tilde, d.y = y_tilde, y
+        d.psi, d.psi_star = psi, blending.psi_star
         self._tau_prev = tau
         return tau

@@ -24,7 +24,9 @@ from protocol.robot import N_JOINTS
 
 _ZERO = np.zeros(N_JOINTS)
 _ZERO.setflags(write=False)
-_INV_SQRT8 = 1.0 / math.sqrt(8.0)
+# 0-d array operands: numpy takes them faster than Python floats
+_INV_SQRT8 = np.array(1.0 / math.sqrt(8.0))
+_HALF = np.array(0.5)
 
 
 class Regressors:
@@ -37,6 +39,8 @@ class Regressors:
     def __init__(self, nominal: NominalModel) -> None:
         self._model = nominal.model
         self._data = nominal.data
+        self._k = math.nan  # the gain of the cached 0-d factors of slotine_li_with_feedback
+        self._half_k = self._two_k = np.array(math.nan)
 
     def Y(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:  # noqa: N802
         """Y(q, dq, ddq) (7, 70), a fresh array."""
@@ -51,9 +55,9 @@ class Regressors:
         v = dq + dq_r
         v *= _INV_SQRT8
         y = reg(m, d, q, v, half_acc)
-        y *= 2.0
+        y += y
         np.subtract(dq, dq_r, out=v)
-        v *= 0.5
+        v *= _HALF
         y -= reg(m, d, q, v, _ZERO)
         return y
 
@@ -61,7 +65,7 @@ class Regressors:
         self, q: np.ndarray, dq: np.ndarray, dq_r: np.ndarray, ddq_r: np.ndarray
     ) -> np.ndarray:
         """Y_r (7, 70): Y_r pi = M(q) ddq_r + C(q, dq) dq_r + g(q)."""
-        return self._two_calls(q, dq, dq_r, 0.5 * ddq_r)
+        return self._two_calls(q, dq, dq_r, ddq_r * _HALF)
 
     def slotine_li_with_feedback(
         self, q: np.ndarray, dq: np.ndarray, dq_r: np.ndarray, ddq_r: np.ndarray,
@@ -73,11 +77,17 @@ class Regressors:
         and Y_r^T s = Y_H^T s + k Y_M(s)^T s with Y_M(s)^T s = 2 dT/dpi, T = s^T M s / 2
         (Pinocchio's kinetic-energy regressor). No M_hat is needed.
         """
-        half_acc = s * (-0.5 * k)
-        half_acc += 0.5 * ddq_r
+        if k != self._k:
+            self._k = k
+            self._half_k = np.array(0.5 * k)
+            self._two_k = np.array(2.0 * k)
+        half_acc = ddq_r * _HALF
+        half_acc -= s * self._half_k
         y = self._two_calls(q, dq, dq_r, half_acc)
-        yrs = s @ y
-        yrs += (2.0 * k) * pin.computeKineticEnergyRegressor(self._model, self._data, q, s)
+        yrs = s.dot(y)
+        ke = pin.computeKineticEnergyRegressor(self._model, self._data, q, s)
+        ke *= self._two_k
+        yrs += ke
         return y, yrs
 
 
@@ -100,6 +110,10 @@ class FilteredRegressor:
         self._reg = regressors
         self.dt = float(dt)
         self.alpha = math.exp(-dt / T)
+        # 0-d array operands: numpy takes them faster than Python floats
+        self._alpha = np.array(self.alpha)
+        self._beta = np.array(1.0 - self.alpha)
+        self._dt = np.array(self.dt)
         self.W = np.zeros((N_JOINTS, N_PARAMS))
         self.y = np.zeros(N_JOINTS)
         self._q_prev: np.ndarray | None = None
@@ -108,24 +122,25 @@ class FilteredRegressor:
     def reset(self) -> None:
         """Forget the history (filters back to zero)."""
         self.W[:] = 0.0
-        self.y[:] = 0.0
+        self.y = np.zeros(N_JOINTS)
         self._q_prev = None
 
     def update(self, q: np.ndarray, dq: np.ndarray, tau_prev: np.ndarray) -> None:
-        """Advance to tick k with the state (q_k, dq_k) and the torque tau_{k-1} applied since."""
+        """Advance to tick k with the state (q_k, dq_k) and the torque tau_{k-1} applied since.
+
+        W is updated in place; y is replaced by a fresh array (earlier ones may be held)."""
         if self._q_prev is not None:
-            b = 1.0 - self.alpha
-            ddq = (dq - self._dq_prev) / self.dt
-            yk = pin.computeJointTorqueRegressor(  # a view of Pinocchio's buffer: used at once
+            ddq = dq - self._dq_prev
+            ddq /= self._dt
+            yk = pin.computeJointTorqueRegressor(  # a fresh array (returned by value)
                 self._reg._model, self._reg._data, self._q_prev, self._dq_prev, ddq
             )
             W = self.W
             W -= yk
-            W *= self.alpha  # W <- alpha W + (1 - alpha) Y = alpha (W - Y) + Y
+            W *= self._alpha  # W <- alpha W + (1 - alpha) Y = alpha (W - Y) + Y
             W += yk
-            self.y *= self.alpha
-            self.y += b * tau_prev
-            self._q_prev[:] = q
-        else:
-            self._q_prev = np.array(q, dtype=float)
-        self._dq_prev[:] = dq
+            y = self.y * self._alpha
+            y += tau_prev * self._beta
+            self.y = y
+        self._q_prev = np.array(q, dtype=float)
+        self._dq_prev = np.array(dq, dtype=float)
