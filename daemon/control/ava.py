@@ -120,7 +120,8 @@ class Blending:
 
         Per joint on Python floats: for 7-vectors one loop is several times cheaper than the
         ~40 numpy calls the vectorized form needs (tests check it against the closed forms).
-        The same loop takes the step of eq. 12 that ``advance`` applies (E is known here).
+        The same loop takes the step of eq. 12 that ``advance`` applies (E is known here); all
+        outputs leave in one array.
         """
         if self.constant:
             return dq_d - self.K * q_tilde, ddq_d - self.K * dq_tilde
@@ -156,7 +157,8 @@ class Blending:
             E_star.append(es)
             sn = sig * exp(dt * r)  # (12) over one step, E held
             sigma_next.append(floor if sn < floor else sn)
-        out = np.array((E, E_star, dq_r, ddq_r, sigma_next))
+        n = self._n
+        out = np.fromiter(E + E_star + dq_r + ddq_r + sigma_next, float, 5 * n).reshape(5, n)
         self.E, self.E_star, self._sigma_next = out[0], out[1], out[4]
         return out[2], out[3]
 

@@ -132,7 +132,10 @@ class AdaptiveController:
         d.pi_hat = pi_hat.copy()
         k = self._k_uniform
         if k is not None:  # (13) with H = k M_hat, folded into one regressor (no M_hat needed)
-            y_h, yr_s = self.regressors.slotine_li_with_feedback(q, dq, dq_r, ddq_r, s, k)
+            if adaptation.active:
+                y_h, yr_s = self.regressors.slotine_li_with_feedback(q, dq, dq_r, ddq_r, s, k)
+            else:
+                y_h = self.regressors.feedback(q, dq, dq_r, ddq_r, s, k)
             tau = y_h.dot(pi_hat)
         else:  # H = K^1/2 M_hat K^1/2
             y_r = self.regressors.slotine_li(q, dq, dq_r, ddq_r)

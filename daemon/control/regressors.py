@@ -8,6 +8,8 @@
   C(q, lambda v) lambda v = lambda^2 C(q, v) v. Two regressor calls give Y_r:
       Y_r = 2 Y(q, v1 / sqrt(8), ddq_r / 2) - Y(q, v2 / 2, 0)
   (Coriolis 2/8 C(v1) v1 - 1/4 C(v2) v2, inertia 2 M ddq_r / 2, gravity (2 - 1) g).
+- ``feedback``, ``slotine_li_with_feedback``: Y_H with Y_H pi = Y_r pi - k M s (eq. 13 with
+  H = k M), and Y_r^T s, from the same two calls plus the kinetic-energy regressor.
 - ``FilteredRegressor``: W and y of the prediction error (Section III-A), first-order low-pass
   filtered with time constant T, without measured acceleration.
 """
@@ -39,7 +41,7 @@ class Regressors:
     def __init__(self, nominal: NominalModel) -> None:
         self._model = nominal.model
         self._data = nominal.data
-        self._k = math.nan  # the gain of the cached 0-d factors of slotine_li_with_feedback
+        self._k = math.nan  # the gain of the cached 0-d factors of feedback()
         self._half_k = self._two_k = np.array(math.nan)
 
     def Y(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:  # noqa: N802
@@ -67,23 +69,27 @@ class Regressors:
         """Y_r (7, 70): Y_r pi = M(q) ddq_r + C(q, dq) dq_r + g(q)."""
         return self._two_calls(q, dq, dq_r, ddq_r * _HALF)
 
-    def slotine_li_with_feedback(
+    def feedback(
         self, q: np.ndarray, dq: np.ndarray, dq_r: np.ndarray, ddq_r: np.ndarray,
         s: np.ndarray, k: float,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """For H = k M (uniform gain): (Y_H, Y_r^T s) with Y_H pi = Y_r pi - k M s.
-
-        Y_H is Y_r with the acceleration ddq_r - k s (Y(q, 0, .) is affine in the acceleration);
-        and Y_r^T s = Y_H^T s + k Y_M(s)^T s with Y_M(s)^T s = 2 dT/dpi, T = s^T M s / 2
-        (Pinocchio's kinetic-energy regressor). No M_hat is needed.
-        """
+    ) -> np.ndarray:
+        """For H = k M (uniform gain): Y_H (7, 70) with Y_H pi = Y_r pi - k M s, i.e. Y_r with the
+        acceleration ddq_r - k s (Y(q, 0, .) is affine in the acceleration). No M_hat is needed."""
         if k != self._k:
             self._k = k
             self._half_k = np.array(0.5 * k)
             self._two_k = np.array(2.0 * k)
         half_acc = ddq_r * _HALF
         half_acc -= s * self._half_k
-        y = self._two_calls(q, dq, dq_r, half_acc)
+        return self._two_calls(q, dq, dq_r, half_acc)
+
+    def slotine_li_with_feedback(
+        self, q: np.ndarray, dq: np.ndarray, dq_r: np.ndarray, ddq_r: np.ndarray,
+        s: np.ndarray, k: float,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(Y_H, Y_r^T s): ``feedback`` and the adaptation drive, Y_r^T s = Y_H^T s + k Y_M(s)^T s
+        with Y_M(s)^T s = 2 dT/dpi, T = s^T M s / 2 (Pinocchio's kinetic-energy regressor)."""
+        y = self.feedback(q, dq, dq_r, ddq_r, s, k)
         yrs = s.dot(y)
         ke = pin.computeKineticEnergyRegressor(self._model, self._data, q, s)
         ke *= self._two_k
@@ -142,5 +148,5 @@ class FilteredRegressor:
             y = self.y * self._alpha
             y += tau_prev * self._beta
             self.y = y
-        self._q_prev = np.array(q, dtype=float)
-        self._dq_prev = np.array(dq, dtype=float)
+        self._q_prev = q.copy()
+        self._dq_prev = dq.copy()
