@@ -1,9 +1,9 @@
 """``eava bench``: timing figures measured on this machine, printed (never asserted in tests).
 
 - step_us.<controller>: controller step p50/p99/p99.9 [us], timed inside a closed loop with the
-  MuJoCo plant (experiment 1), plus step_floor_ratio: step p50 over the p50 of the same
-  Pinocchio calls made back to back with no Python around them (4 regressors, CRBA, and the
-  inertia update of the adapted links);
+  MuJoCo plant (experiment 1), plus step_floor_ratio: step p50 over the p50 of the
+  Pinocchio calls a CA+eAVA step makes, back to back with no Python around them (3 joint-torque
+  regressors and 1 kinetic-energy regressor);
 - lockstep_speed.inproc: simulated seconds per wall second of a whole in-process experiment;
 - telemetry_us_per_tick: cost of Telemetry.push per tick, off and saving a recording;
 - gc_policy_step_us: the CA+eAVA step under the garbage-collector policies default, freeze
@@ -63,8 +63,10 @@ def step_times(controller: str, ticks: int) -> np.ndarray:
     return out
 
 
-def floor_times(ticks: int, adapted_links: int = 1) -> np.ndarray:
-    """The Pinocchio calls of one step back to back [us per tick]."""
+def floor_times(ticks: int) -> np.ndarray:
+    """The Pinocchio calls of one CA+eAVA step (uniform K) back to back [us per tick]: the
+    filtered regressor's Y(q_prev, dq_prev, ddq), the two of Y_H, Y(q, v1, a) and Y(q, v2, 0),
+    and the kinetic-energy regressor of Y_r^T s. That step needs no CRBA and no inertia update."""
     import pinocchio as pin
 
     from daemon.control.model import NominalModel
@@ -72,21 +74,17 @@ def floor_times(ticks: int, adapted_links: int = 1) -> np.ndarray:
     nom = NominalModel()
     m, d = nom.model, nom.data
     rng = np.random.default_rng(0)
-    q, v, a = rng.normal(size=7), rng.normal(size=7), rng.normal(size=7)
+    q0, v0, a0, q, v1, v2, a, s = (rng.normal(size=7) for _ in range(8))
     z = np.zeros(7)
-    inertia = [pin.Inertia.FromDynamicParameters(nom.pi_nominal[60:70])] * adapted_links
-    reg, crba = pin.computeJointTorqueRegressor, pin.crba
+    reg, ke = pin.computeJointTorqueRegressor, pin.computeKineticEnergyRegressor
     out = np.empty(ticks)
     clock = time.perf_counter_ns
     for k in range(ticks):
         t0 = clock()
-        reg(m, d, q, z, a)
-        reg(m, d, q, v + a, z)
-        reg(m, d, q, v - a, z)
-        reg(m, d, q, v, a)
-        for i, inn in enumerate(inertia):
-            m.inertias[7 - i] = inn
-        crba(m, d, q)
+        reg(m, d, q0, v0, a0)
+        reg(m, d, q, v1, a)
+        reg(m, d, q, v2, z)
+        ke(m, d, q, s)
         out[k] = (clock() - t0) * 1e-3
     return out
 
