@@ -43,6 +43,8 @@ def _series_order(norm: float) -> int:
 
 _EYE4 = np.eye(4)
 _EYE4.setflags(write=False)
+# 1 / j! as 0-d arrays (numpy multiplies by them faster than by Python floats)
+_INV_FACT = [np.array(1.0 / math.factorial(j)) for j in range(_MAX_ORDER + 1)]
 
 
 def exp_step(x: np.ndarray) -> tuple[np.ndarray, float]:
@@ -63,13 +65,11 @@ def exp_step(x: np.ndarray) -> tuple[np.ndarray, float]:
     e = (_EYE4 if x.shape[-1] == 4 else np.eye(x.shape[-1])) + x
     power = x.dot(x) if two_d else x @ x  # X^2
     d_m = 2.0 * norm2  # j = 2 term of (-2)^j tr(X^j) / j!
-    e += power * 0.5
-    fact = 2.0
+    e += power * _INV_FACT[2]
     for j in range(3, order + 1):
-        d_m += (-2.0) ** j * float(np.vdot(power, x)) / (fact * j)  # tr(X^j) = <X^(j-1), X>
+        d_m += (-2.0) ** j * float(np.vdot(power, x)) / math.factorial(j)  # <X^(j-1), X> = tr X^j
         power = power.dot(x) if two_d else power @ x
-        fact *= j
-        e += power * (1.0 / fact)
+        e += power * _INV_FACT[j]
     return e, d_m
 
 
