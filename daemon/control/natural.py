@@ -17,6 +17,7 @@ inverses: D_M = tr(2X) + tr(exp(-2X)) - 4 = sum_{j>=2} (-2)^j tr(X^j) / j!.
 
 from __future__ import annotations
 
+import bisect
 import math
 
 import numpy as np
@@ -32,19 +33,20 @@ _SERIES_MAX_NORM = 0.25
 _MAX_ORDER = int(next(k for k in range(2, 40) if 0.25 ** (k + 1) / math.factorial(k + 1) < _EPS))
 
 
+# order K suffices below norm (_EPS (K+1)!)^(1/(K+1)); increasing in K
+_ORDER_BOUNDS = [(_EPS * math.factorial(k + 1)) ** (1.0 / (k + 1)) for k in range(2, _MAX_ORDER)]
+
+
 def _series_order(norm: float) -> int:
-    """Smallest K >= 2 with norm^(K+1) / (K+1)! < _EPS."""
-    k, term = 2, norm**3 / 6.0
-    while term > _EPS and k < _MAX_ORDER:
-        k += 1
-        term *= norm / (k + 1)
-    return k
+    """Smallest K >= 2 with norm^(K+1) / (K+1)! < _EPS (at most _MAX_ORDER)."""
+    return 2 + bisect.bisect_right(_ORDER_BOUNDS, norm)
 
 
 _EYE4 = np.eye(4)
 _EYE4.setflags(write=False)
 # 1 / j! as 0-d arrays (numpy multiplies by them faster than by Python floats)
 _INV_FACT = [np.array(1.0 / math.factorial(j)) for j in range(_MAX_ORDER + 1)]
+_DM_COEF = [(-2.0) ** j / math.factorial(j) for j in range(_MAX_ORDER + 1)]  # of tr(X^j) in D_M
 
 
 def exp_step(x: np.ndarray) -> tuple[np.ndarray, float]:
@@ -67,7 +69,7 @@ def exp_step(x: np.ndarray) -> tuple[np.ndarray, float]:
     d_m = 2.0 * norm2  # j = 2 term of (-2)^j tr(X^j) / j!
     e += power * _INV_FACT[2]
     for j in range(3, order + 1):
-        d_m += (-2.0) ** j * float(np.vdot(power, x)) / math.factorial(j)  # <X^(j-1), X> = tr X^j
+        d_m += _DM_COEF[j] * float(np.vdot(power, x))  # tr(X^j) = <X^(j-1), X>
         power = power.dot(x) if two_d else power @ x
         e += power * _INV_FACT[j]
     return e, d_m
@@ -114,6 +116,9 @@ class NaturalAdaptation:
             else (10 * self.links[:, None] + np.arange(10)).reshape(-1)
         )
         self._n_sel = len(self.links)
+        self._L = np.empty((4, 4))  # scratch of the one-link step
+        self._L16 = self._L.reshape(16)  # a view
+        self._pi_one = self.pi_hat[self._lsel] if self._n_sel == 1 else None  # a view
 
     @property
     def active(self) -> bool:
@@ -136,11 +141,12 @@ class NaturalAdaptation:
         # up to rounding, and Pi = F F^T stays SPD for any nonsingular F regardless
         if self._n_sel == 1:
             F = self.F[0]
-            x = F.T.dot(l[self._lsel].dot(self._lmap).reshape(4, 4)).dot(F)
+            l[self._lsel].dot(self._lmap, out=self._L16)  # fills self._L
+            x = F.T.dot(self._L).dot(F)
             e, d_m = exp_step(x)
             F = F.dot(e)
             self.F = F[None]
-            self.pi_hat[self._lsel] = F.dot(F.T).ravel().dot(_PHI_INV)
+            F.dot(F.T).ravel().dot(_PHI_INV, out=self._pi_one)  # written into pi_hat
             return d_m
         L = (l[self._lsel].reshape(self._n_sel, 10).dot(self._lmap)).reshape(self._n_sel, 4, 4)
         F = self.F
