@@ -25,9 +25,10 @@ State machine (start in MON; the box runs a KRL loop "wait for PERFECT, friStart
   addJntTrq + K (jntPos - msrJntPos) - D dq, D = 2 jntDamping sqrt(K diag(M)) (zero for pure
   torque control, K = D = 0). Falls back to MON (plant holds) when: ``hold_after`` consecutive
   cycles had no answer in time ("commands lost"; the ones before repeat the last addJntTrq), the
-  quality drops below OK, jntPos differs from the mirror by more than ``mirror_tol`` (latched
-  error ``ERR_INTERPOLATION``), cmdFlags change (latched ``ERR_FLAGS``), or the plant hits a
-  limit (latched ``ERR_LIMIT``). The MSR ``error`` field carries the latched code.
+  quality drops to UNACCEPTABLE (commanding is allowed from BAD up), jntPos differs from the
+  mirror by more than ``mirror_tol`` (latched error ``ERR_INTERPOLATION``), cmdFlags change
+  (latched ``ERR_FLAGS``), or the plant hits a limit (latched ``ERR_LIMIT``). The MSR ``error``
+  field carries the latched code.
 
 In lockstep a cycle waits for its answer (re-sent unchanged every 20 ms), so there are no misses
 and the quality is PERFECT once answers flow: a lockstep run enters CMD after ``perfect_cycles``
@@ -321,7 +322,7 @@ class FriFrontend:
                     reason, error = "cmdFlags changed in CMD", ERR_FLAGS
                 else:
                     add = self._torque(cmd)
-            if reason is None and quality < Quality.OK:
+            if reason is None and quality < Quality.BAD:  # commanding is allowed from BAD up
                 reason = f"quality {quality.name}"
             if reason is None and add is not None:
                 self._last_add = add

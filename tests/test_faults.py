@@ -121,7 +121,8 @@ def test_fri_10_percent_loss_keeps_the_daemon_serving_and_the_box_degrades_to_ba
         tmp_path: Path, reg: Path) -> None:
     """10 % random loss both ways, plus truncated, corrupted, duplicated and reordered MSRs:
     the daemon never crashes, counts and drops what it cannot decode, and answers to the end; the
-    box rates the link BAD (miss rate > 5 %) and falls back to MON, as a KRC does."""
+    box rates the link BAD (miss rate > 5 %), which still allows commanding, and falls back to MON
+    when commands are lost two cycles in a row, as a KRC does."""
     loss = Impairment(drop=0.10, truncate=0.03, corrupt=0.02, duplicate=0.02, reorder=0.02)
     ss, ds, counts, _ = fri_run(tmp_path, reg, loss, duration=3.0, seed=1)
     assert counts["dropped"] > 50 and counts["truncated"] > 5

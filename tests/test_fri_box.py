@@ -241,3 +241,36 @@ def test_jntpos_not_mirroring_is_an_interpolation_error_back_to_mon(
     assert msrs[6].error == 1 and msrs[-1].error == 1
     assert summary["mismatch"] >= 1 and summary["fallbacks"] == 1 and summary["error"] == 1
     assert summary["reason"].startswith("interpolation error") and summary["stopped"] is True
+
+
+def test_box_keeps_commanding_at_bad_quality_and_falls_back_at_unacceptable() -> None:
+    """Commanding is allowed from BAD up (fri1-protocol.md): a link rated BAD keeps the box in
+    CMD; UNACCEPTABLE makes it fall back to MON and hold."""
+    from protocol import fri
+    from protocol.messages import Quality, SessionState
+    from sim_server.fri_front import FriFrontend
+    from sim_server.plant import Plant
+    from sim_server.scenarios import PlantConfig
+    from sim_server.server import LinkQuality
+
+    def box_in_cmd(misses: int) -> tuple[FriFrontend, Quality]:
+        link = LinkQuality(window=100)
+        for i in range(100):
+            link.record(i >= misses, 100_000)  # the first `misses` cycles missed
+        plant = Plant(PlantConfig(), q0=np.array(Q0))
+        box = FriFrontend(plant, link, remote=("127.0.0.1", 9))
+        box.prepare(0)
+        msr = fri.decode_msr(box._datagram)
+        cmd = fri.torque_cmd(msr, np.zeros(7), 0)
+        box.state, box._flags, box._cmd = SessionState.CMD, cmd.cmd_flags, cmd
+        return box, link.quality
+
+    box, quality = box_in_cmd(misses=10)
+    assert quality == Quality.BAD
+    tau = box.decide(answered=True)
+    assert box.state == SessionState.CMD and tau is not None and not box.plant.stopped
+    box, quality = box_in_cmd(misses=30)
+    assert quality == Quality.UNACCEPTABLE
+    box.decide(answered=True)
+    assert box.state == SessionState.MON and box.plant.stopped
+    assert box.reason == "quality UNACCEPTABLE"
