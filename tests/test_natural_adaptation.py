@@ -133,7 +133,7 @@ def test_one_adapted_link_steps_like_the_batched_form(nominal, rng) -> None:
     one[6] = True
     single = NaturalAdaptation(nominal.pi_nominal, one, 0.3, 1e-3)
     batched = NaturalAdaptation(nominal.pi_nominal, np.ones(7, dtype=bool), 0.3, 1e-3)
-    for scale in (1e1, 1e3, 1e4):
+    for scale in (1e1, 1e3, 1e4, 1e5):  # 1e5: |X| > 0.25, the eigendecomposition path
         l = np.zeros(70)
         l[60:] = scale * rng.normal(size=10)  # other links: L = 0, so their step is exp(0) = I
         d_single, d_batched = single.step(l), batched.step(l)
