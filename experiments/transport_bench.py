@@ -193,8 +193,8 @@ def realtime_floor(transport: str, seconds: float = 10.0) -> dict[str, Any]:
                         got.append(t)
                         cond.notify()
 
-            pub = session.declare_publisher("eava/floor/ping", priority=zenoh.Priority.REAL_TIME,
-                                            express=True)
+            pub: Any = session.declare_publisher(
+                "eava/floor/ping", priority=zenoh.Priority.REAL_TIME, express=True)
             sub = session.declare_subscriber("eava/floor/pong", on_pong)
             end = time.monotonic() + 10.0
             while not pub.matching_status.matching and time.monotonic() < end:

@@ -5,8 +5,10 @@ Time on the wire is integer nanoseconds. Joints in order A1, A2, E1, A3, A4, A5,
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import TypeVar
 
 import numpy as np
 
@@ -41,6 +43,7 @@ class CommandMode(IntEnum):
     TORQUE = 1  # apply tau (controller's full torque, gravity included)
 
 
+_E = TypeVar("_E", bound=IntEnum)
 _F8 = np.dtype(np.float64)
 _SESSION_STATES = {m.value: m for m in SessionState}
 _QUALITIES = {m.value: m for m in Quality}
@@ -61,13 +64,13 @@ def joint_vector(name: str, value: object) -> np.ndarray:
     return a
 
 
-def _enum(kind: type[IntEnum], members: dict[int, IntEnum], value: object) -> IntEnum:
+def _enum(kind: type[_E], members: Mapping[int, _E], value: object) -> _E:
     """``value`` as a member of ``kind`` (a dict lookup for ints; the constructor's ValueError
     for anything else)."""
-    if type(value) is kind:
-        return value  # type: ignore[return-value]
+    if isinstance(value, kind):
+        return value
     member = members.get(value) if type(value) is int else None
-    return member if member is not None else kind(value)
+    return member if member is not None else kind(value)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)

@@ -67,7 +67,8 @@ class TruthPublisher:
     def __init__(self, session: zenoh.Session, plant: Plant, robot: str = keys.DEFAULT_ROBOT):
         self.plant = plant
         self.published = 0
-        self._pub = session.declare_publisher(keys.truth_key(robot), express=True)
+        # Any: zenoh's stub types matching_status as bool; it is a MatchingStatus object
+        self._pub: Any = session.declare_publisher(keys.truth_key(robot), express=True)
 
     def __call__(self, seq: int, state: SessionState) -> None:
         if not self._pub.matching_status.matching:
