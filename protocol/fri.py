@@ -292,19 +292,47 @@ class FriCmd:
 
 # --- codec tables ------------------------------------------------------------------------------
 #
-# Encoding packs the whole datagram with the reference format. Decoding reads the float arrays
-# with one numpy conversion of the datagram as float32 slots (every field is 4-byte aligned and
-# float arrays hold nothing else), and the remaining fields with sub-structs of the reference
-# format; both agree with it byte for byte (checked at import and in the tests).
+# Every field is 4-byte aligned and float arrays hold nothing else, so a datagram is a row of
+# float32 slots with the scalars and integer arrays in between.
+#
+# Encoding packs the datagram with one struct from a flat list of values, built by a precomputed
+# plan. Small float arrays go in as Python floats (``tolist``; struct rounds to float32 and
+# refuses values beyond its range; a finite field is checked with one sum, finite iff every
+# term is). Where the float arrays are many (the MSR's), they are joined with one numpy
+# concatenation instead, checked with one comparison (|x| <= float32 max: finite, and the cast
+# cannot overflow), cast in one go and packed as "Ns" bytes fields; numpy's cast rounds to
+# nearest as struct does. A message this fast path cannot vouch for (a non-finite value in a
+# finite field, anything the numpy check refuses, a value struct refuses, a wrong shape or type)
+# goes to the reference path: the whole datagram packed value by value with the reference
+# format, which raises the exact error or, for values it accepts (NaN in an unchecked field),
+# packs them.
+#
+# Decoding takes the float32 slots of the datagram with one fancy index and, if all are finite,
+# widens them in one go (a NaN or inf, which may be a signalling NaN, goes through the checked
+# widening); the float arrays are read-only views of that one array. The scalars come from one
+# struct over the datagram (arrays as pad bytes), each integer array from one numpy conversion.
+#
+# Both paths agree with the reference format byte for byte (the layout is checked against it at
+# import; the tests compare the bytes).
 
 
 def _expand(fmt: str) -> str:
     return "".join(c * int(n or 1) for n, c in re.findall(r"(\d*)([a-zA-Z])", fmt))
 
 
+# Encoding plan: the packer's values after the header, in wire order.
+_SCALAR = 0  # a scalar field: its name
+_SCALARS = 1  # a run of scalar fields: an itemgetter of their names
+_LIST = 2  # an array as Python numbers: its name
+_FINITE_LIST = 3  # the same for an array that must be finite
+_BYTES = 4  # a run of float arrays as float32 bytes: (first, end) among the joined arrays' bytes
+_Step = tuple[int, Any]
+_NUMPY_FLOATS = 128  # join the float arrays with numpy from this many float32 slots on
+
+
 @dataclass(frozen=True)
 class _Codec:
-    """Precomputed structs and positions for one datagram type."""
+    """Precomputed structs, plans and positions for one datagram type."""
 
     cls: type[Any]
     whole: struct.Struct  # the reference format: the whole datagram
@@ -314,10 +342,61 @@ class _Codec:
         tuple[str, int, bool], ...
     ]  # dataclass fields in wire order: (name, count, finite)
     offsets: dict[str, int]  # byte offset of every wire field
-    floats: tuple[tuple[str, int, int], ...]  # float arrays: (name, first slot, end slot)
-    runs: tuple[tuple[int, struct.Struct, tuple[tuple[str, int, int], ...]], ...]
-    finite_slots: np.ndarray  # float32 slots that must be finite
     finite: tuple[str, ...]
+    # encoding
+    packer: struct.Struct  # the datagram, quality signed, "_fill" as pad bytes
+    plan: tuple[_Step, ...]  # the packer's values after the header
+    float_arrays: operator.itemgetter[Any] | None  # dict -> float arrays, if joined by numpy
+    array_slots: int  # float32 slots in the float arrays
+    finite_scalars: tuple[str, ...]
+    # decoding
+    scalars: struct.Struct  # every scalar field (the rest as pad bytes), quality signed
+    quality_at: int  # positions of quality and state among the scalars, or -1
+    state_at: int
+    int_arrays: tuple[tuple[str, int, int], ...]  # (dtype, count, byte offset)
+    float_slots: np.ndarray  # the datagram's float32 slots, in wire order
+    float_views: operator.itemgetter[Any]  # their widening -> the float arrays (views)
+    finite_views: tuple[tuple[str, slice], ...]  # (name, slots among float_slots) if finite
+    names: tuple[str, ...]  # the fields in decoding order: scalars, int arrays, float arrays
+
+
+def _plan(
+    layout: _Layout, finite: tuple[str, ...], numpy_floats: bool
+) -> tuple[str, tuple[_Step, ...]]:
+    """The packer format and the steps giving its values after the header."""
+    fmt, steps = ["<4H"], []  # the header is packed by hand
+    joined = 0  # float32 bytes of the float arrays so far (numpy_floats)
+
+    def add(step: _Step, code: str) -> None:
+        kind, what = step
+        last = steps[-1] if steps else (None, None)
+        if kind == _SCALAR and last[0] == _SCALAR:  # a run of scalars
+            steps[-1] = (_SCALARS, (last[1], what))
+        elif kind == _SCALAR and last[0] == _SCALARS:
+            steps[-1] = (_SCALARS, (*last[1], what))
+        elif kind == _BYTES and last[0] == _BYTES:  # a run of float arrays
+            steps[-1] = (_BYTES, (last[1][0], what[1]))
+            fmt.pop()
+            code = f"{what[1] - last[1][0]}s"
+        else:
+            steps.append(step)
+        fmt.append(code)
+
+    for name, code, count in layout[len(_HEAD) :]:
+        if name == "_fill":
+            fmt.append(f"{count * struct.calcsize(code)}x")
+        elif count == 1:
+            add((_SCALAR, name), "h" if name == "quality" else code)  # signed: -1 is 0xFFFF
+        elif code == "f" and numpy_floats:
+            add((_BYTES, (joined, joined + 4 * count)), f"{4 * count}s")
+            joined += 4 * count
+        else:
+            add((_FINITE_LIST if name in finite else _LIST, name), f"{count}{code}")
+    plan = tuple(
+        (_SCALARS, operator.itemgetter(*what)) if kind == _SCALARS else (kind, what)
+        for kind, what in steps
+    )
+    return "".join(fmt), plan
 
 
 def _codec(
@@ -329,41 +408,47 @@ def _codec(
         raise ImportError(f"protocol.fri: {cls.__name__} layout disagrees with {fmt}")
     if [n for n, _, _ in layout if not n.startswith("_")] != [f.name for f in fields(cls)]:
         raise ImportError(f"protocol.fri: {cls.__name__} fields disagree with its layout")
+    if layout[: len(_HEAD)] != _HEAD:
+        raise ImportError(f"protocol.fri: {cls.__name__} does not start with the header")
+    array_names = [name for name, code, count in layout if code == "f" and count > 1]
+    array_slots = sum(count for _, code, count in layout if code == "f" and count > 1)
+    numpy_floats = array_slots >= _NUMPY_FLOATS
+    packer, plan = _plan(layout, finite, numpy_floats)
+    if struct.calcsize(packer) != size:
+        raise ImportError(f"protocol.fri: {cls.__name__} packer disagrees with {fmt}")
     offsets: dict[str, int] = {}
-    floats: list[tuple[str, int, int]] = []
-    runs: list[tuple[int, struct.Struct, tuple[tuple[str, int, int], ...]]] = []
-    slots: list[int] = []
-    run: list[tuple[str, str, int]] = []
-    run_start = offset = 0
-
-    def close_run() -> None:
-        items, index = [], 0
-        for name, _, count in run:
-            if not name.startswith("_"):
-                items.append((name, index, count))
-            index += count
-        fmt_run = "<" + "".join(f"{n}{c}" for _, c, n in run)
-        runs.append((run_start, struct.Struct(fmt_run), tuple(items)))
-        run.clear()
-
+    float_slots: list[int] = []
+    float_views: list[tuple[str, slice]] = []
+    finite_views: list[tuple[str, slice]] = []
+    scalars = ["<"]
+    scalar_names: list[str] = []
+    int_names: list[str] = []
+    int_arrays: list[tuple[str, int, int]] = []
+    offset = 0
     for name, code, count in layout:
         offsets[name] = offset
         width = struct.calcsize("<" + code)
         if offset % 4 and width == 4:
             raise ImportError(f"protocol.fri: {cls.__name__}.{name} is not 4-byte aligned")
-        if code == "f" and name in finite:
-            slots.extend(range(offset // 4, offset // 4 + count))
-        if code == "f" and count > 1:
-            if run:
-                close_run()
-            floats.append((name, offset // 4, offset // 4 + count))
+        if count == 1 and not name.startswith("_"):
+            scalars.append("h" if name == "quality" else code)
+            scalar_names.append(name)
         else:
-            if not run:
-                run_start = offset
-            run.append((name, code, count))
+            scalars.append(f"{count * width}x")
+        if code == "f":
+            view = (name, slice(len(float_slots), len(float_slots) + count))
+            float_slots.extend(range(offset // 4, offset // 4 + count))
+            if name in finite:
+                finite_views.append(view)
+            if count > 1:
+                float_views.append(view)
+        elif count > 1 and not name.startswith("_"):
+            int_names.append(name)
+            int_arrays.append((np.dtype("<" + code).str, count, offset))
         offset += count * width
-    if run:
-        close_run()
+    names = (*scalar_names, *int_names, *(name for name, _ in float_views))
+    if sorted(names) != sorted(f.name for f in fields(cls)):
+        raise ImportError(f"protocol.fri: {cls.__name__} decoding misses a field")
     order = tuple(
         (name, count, name in finite) for name, _, count in layout if not name.startswith("_")
     )
@@ -374,31 +459,46 @@ def _codec(
         datagram_id=did,
         order=order,
         offsets=offsets,
-        floats=tuple(floats),
-        runs=tuple(runs),
-        finite_slots=np.array(slots, dtype=np.intp),
         finite=finite,
+        packer=struct.Struct(packer),
+        plan=plan,
+        float_arrays=operator.itemgetter(*array_names) if numpy_floats else None,
+        array_slots=array_slots,
+        finite_scalars=tuple(n for n, c, k in layout if k == 1 and c == "f" and n in finite),
+        scalars=struct.Struct("".join(scalars)),
+        quality_at=scalar_names.index("quality") if "quality" in scalar_names else -1,
+        state_at=scalar_names.index("state") if "state" in scalar_names else -1,
+        int_arrays=tuple(int_arrays),
+        float_slots=np.array(float_slots, dtype=np.intp),
+        float_views=operator.itemgetter(*(slots for _, slots in float_views)),
+        finite_views=tuple(finite_views),
+        names=names,
     )
 
 
+_HEADER = struct.Struct("<4H")
 _MSR = _codec(FriMsr, _MSR_LAYOUT, MSR_FORMAT, MSR_SIZE, FRI_DATAGRAM_ID_MSR, MSR_FINITE_FIELDS)
 _CMD = _codec(FriCmd, _CMD_LAYOUT, CMD_FORMAT, CMD_SIZE, FRI_DATAGRAM_ID_CMD, CMD_FINITE_FIELDS)
 MSR_OFFSETS: dict[str, int] = _MSR.offsets  # byte offset of each field in the MSR datagram
 CMD_OFFSETS: dict[str, int] = _CMD.offsets  # byte offset of each field in the CMD datagram
-_HEADER = struct.Struct("<4H")
 _F4 = np.dtype("<f4")
+_F8 = np.dtype(np.float64)
+_F32_LIMIT = np.array(_F32_MAX)  # 0-d: compares faster than a Python float
 
 
 # --- encode / decode ---------------------------------------------------------------------------
+
+
+class _Unchecked(Exception):
+    """The fast encoder cannot vouch for a value: the reference path decides."""
 
 
 def _out_of_f32(values: list[Any]) -> bool:
     return any(isinstance(v, float) and math.isfinite(v) and abs(v) > _F32_MAX for v in values)
 
 
-def _encode(c: _Codec, msg: Any) -> bytes:
-    if not isinstance(msg, c.cls):
-        raise TypeError(f"expected {c.cls.__name__}, got {type(msg).__name__}")
+def _encode_reference(c: _Codec, msg: Any) -> bytes:
+    """The whole datagram with the reference format, checking every value on the way."""
     what = c.cls.__name__
     values: list[Any] = [msg.send_seq, msg.refl_seq, c.size, c.datagram_id]
     d = msg.__dict__
@@ -426,6 +526,62 @@ def _encode(c: _Codec, msg: Any) -> bytes:
         raise
 
 
+def _encode(c: _Codec, msg: Any) -> bytes:
+    if not isinstance(msg, c.cls):
+        raise TypeError(f"expected {c.cls.__name__}, got {type(msg).__name__}")
+    d = msg.__dict__
+    isfinite = math.isfinite
+    try:
+        if c.float_arrays is not None:
+            floats = np.concatenate(c.float_arrays(d))
+            if (
+                floats.dtype != _F8
+                or len(floats) != c.array_slots
+                or np.count_nonzero(np.abs(floats) <= _F32_LIMIT) != len(floats)  # NaN: False
+            ):
+                raise _Unchecked
+            joined = floats.astype(_F4).tobytes()
+        for name in c.finite_scalars:
+            if not isfinite(d[name]):
+                raise _Unchecked
+        values: list[Any] = [d["send_seq"], d["refl_seq"], c.size, c.datagram_id]
+        for kind, what in c.plan:
+            if kind == _SCALARS:
+                values += what(d)
+            elif kind == _LIST:
+                values += d[what].tolist()
+            elif kind == _FINITE_LIST:
+                lst = d[what].tolist()
+                if not isfinite(sum(lst)):  # finite iff every term is, unless it overflows
+                    raise _Unchecked
+                values += lst
+            elif kind == _BYTES:
+                values.append(joined[what[0] : what[1]])
+            else:
+                values.append(d[what])
+        return c.packer.pack(*values)  # OverflowError beyond float32, struct.error for ints
+    except (
+        _Unchecked,
+        ArithmeticError,
+        LookupError,
+        TypeError,
+        ValueError,
+        AttributeError,
+        struct.error,
+    ):
+        return _encode_reference(c, msg)
+
+
+def _widen_checked(c: _Codec, f4: np.ndarray) -> np.ndarray:
+    """The float32 slots widened when some are NaN or inf; FriDecodeError for a finite field."""
+    with np.errstate(invalid="ignore"):  # widening a signalling NaN sets the invalid flag
+        f64 = f4.astype(np.float64)
+    for name, slots in c.finite_views:
+        if not np.isfinite(f64[slots]).all():
+            raise FriDecodeError(f"{c.cls.__name__}.{name}: non-finite value")
+    return f64
+
+
 def _decode(c: _Codec, data: Buffer) -> Any:
     what = c.cls.__name__
     if not isinstance(data, (bytes, bytearray, memoryview)):
@@ -443,40 +599,27 @@ def _decode(c: _Codec, data: Buffer) -> Any:
         raise FriDecodeError(f"{what}.packet_size: {packet_size}, expected {c.size}")
     if n != c.size:
         raise FriDecodeError(f"{what}: {n} bytes, expected {c.size}")
-    with np.errstate(invalid="ignore"):  # widening a signalling NaN sets the invalid flag
-        f64 = np.frombuffer(data, dtype=_F4).astype(np.float64)
-    f64.setflags(write=False)
-    # float32 values cannot overflow a float64 sum: the sum is finite iff every term is.
-    # (A Python sum: inf - inf gives nan without a numpy warning.)
-    if not math.isfinite(sum(f64[c.finite_slots].tolist())):
-        for name in c.finite:
-            start = c.offsets[name] // 4
-            count = next(k for n_, k, _ in c.order if n_ == name)
-            if not np.isfinite(f64[start : start + count]).all():
-                raise FriDecodeError(f"{what}.{name}: non-finite value")
-    out: dict[str, Any] = {}
-    for offset, st, items in c.runs:
-        vals = st.unpack_from(data, offset)
-        for name, i, count in items:
-            if count == 1:
-                out[name] = vals[i]
-            else:
-                a = np.array(vals[i : i + count], dtype=np.int64)
-                a.setflags(write=False)
-                out[name] = a
-    for name, start, stop in c.floats:
-        out[name] = f64[start:stop]
-    if "quality" in out:
-        quality = out["quality"]
-        if quality >= 0x8000:
-            quality -= 0x10000
+    f4 = np.frombuffer(data, dtype=_F4)[c.float_slots]
+    if np.count_nonzero(np.isfinite(f4)) == len(f4):
+        f64 = f4.astype(np.float64)
+    else:
+        f64 = _widen_checked(c, f4)
+    f64.setflags(write=False)  # and so are its views
+    scalars = c.scalars.unpack_from(data)  # quality signed: 0xFFFF is -1
+    if c.state_at >= 0:
+        quality, state = scalars[c.quality_at], scalars[c.state_at]
         if quality not in _QUALITIES:
             raise FriDecodeError(f"{what}.quality: {quality}, expected one of -1..3")
-        out["quality"] = quality
-        if out["state"] not in _STATES:
-            raise FriDecodeError(f"{what}.state: {out['state']}, expected one of 0 1 2")
-    obj: Any = object.__new__(c.cls)  # fields are checked above; skip __post_init__'s copies
-    obj.__dict__.update(out)
+        if state not in _STATES:
+            raise FriDecodeError(f"{what}.state: {state}, expected one of 0 1 2")
+    ints = []
+    for dtype, count, offset in c.int_arrays:
+        a = np.frombuffer(data, dtype, count, offset).astype(np.int64)
+        a.setflags(write=False)
+        ints.append(a)
+    obj: Any = object.__new__(c.cls)  # fields are checked here; skip __post_init__'s copies
+    values = (*scalars, *ints, *c.float_views(f64))  # as many as names (checked at import)
+    obj.__dict__.update(zip(c.names, values, strict=False))
     return obj
 
 
