@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from protocol.checks import checked_int
+from protocol.checks import all_finite, checked_int
 
 # --- constants (friComm.h) ---------------------------------------------------------------------
 
@@ -651,6 +651,7 @@ def decode_cmd(data: Buffer) -> FriCmd:
 
 _CMD_DEFAULTS: dict[str, Any] = dict(vars(FriCmd()))
 _ZERO_TAU = np.zeros(LBR_MNJ)
+_ZERO_TAU.setflags(write=False)
 
 
 def _u16(name: str, value: object) -> int:
@@ -670,13 +671,24 @@ def torque_cmd(msr: FriMsr, tau_add: object, send_seq: int, *, krl: FriCmd | Non
     tau = np.array(tau_add, dtype=np.float64)
     if tau.shape != (LBR_MNJ,):
         raise ValueError(f"torque_cmd.tau_add: shape {tau.shape}, expected ({LBR_MNJ},)")
-    if not np.isfinite(tau).all():
+    if not all_finite(tau):
         raise ValueError("torque_cmd.tau_add: non-finite value")
-    send_seq = _u16("torque_cmd.send_seq", send_seq)
     tau.setflags(write=False)
+    return _torque_cmd(msr, tau, _u16("torque_cmd.send_seq", send_seq), krl)
+
+
+def mirror_cmd(msr: FriMsr, send_seq: int, *, krl: FriCmd | None = None) -> FriCmd:
+    """The CMD for MON (or power off): torque-mode flags, jnt_pos mirroring the MSR, zero torque."""
+    return _torque_cmd(msr, _ZERO_TAU, _u16("torque_cmd.send_seq", send_seq), krl)
+
+
+def _torque_cmd(msr: FriMsr, tau: np.ndarray, send_seq: int, krl: FriCmd | None) -> FriCmd:
+    """torque_cmd with ``tau`` a checked read-only (7,) float64 array and ``send_seq`` a u16."""
     jnt_pos = msr.cmd_jnt_pos + msr.cmd_jnt_pos_fri_offset
     jnt_pos.setflags(write=False)
-    out = dict(_CMD_DEFAULTS)
+    obj = object.__new__(FriCmd)  # every field is checked or a default; skip the copies
+    out = obj.__dict__
+    out.update(_CMD_DEFAULTS)
     out.update(
         send_seq=send_seq,
         refl_seq=msr.send_seq,
@@ -686,11 +698,4 @@ def torque_cmd(msr: FriMsr, tau_add: object, send_seq: int, *, krl: FriCmd | Non
     )
     if krl is not None:
         out.update(real_data=krl.real_data, int_data=krl.int_data, bool_data=krl.bool_data)
-    obj = object.__new__(FriCmd)  # every field is checked or a default; skip the copies
-    obj.__dict__.update(out)
     return obj
-
-
-def mirror_cmd(msr: FriMsr, send_seq: int, *, krl: FriCmd | None = None) -> FriCmd:
-    """The CMD for MON (or power off): torque-mode flags, jnt_pos mirroring the MSR, zero torque."""
-    return torque_cmd(msr, _ZERO_TAU, send_seq, krl=krl)
