@@ -353,7 +353,7 @@ class _Codec:
     scalars: struct.Struct  # every scalar field (the rest as pad bytes), quality signed
     quality_at: int  # positions of quality and state among the scalars, or -1
     state_at: int
-    int_arrays: tuple[tuple[str, int, int], ...]  # (dtype, count, byte offset)
+    int_arrays: tuple[tuple[np.dtype[Any], int, int], ...]  # (dtype, count, byte offset)
     float_slots: np.ndarray  # the datagram's float32 slots, in wire order
     float_views: operator.itemgetter[Any]  # their widening -> the float arrays (views)
     finite_views: tuple[tuple[str, slice], ...]  # (name, slots among float_slots) if finite
@@ -364,12 +364,13 @@ def _plan(
     layout: _Layout, finite: tuple[str, ...], numpy_floats: bool
 ) -> tuple[str, tuple[_Step, ...]]:
     """The packer format and the steps giving its values after the header."""
-    fmt, steps = ["<4H"], []  # the header is packed by hand
+    fmt = ["<4H"]  # the header is packed by hand
+    steps: list[_Step] = []
     joined = 0  # float32 bytes of the float arrays so far (numpy_floats)
 
     def add(step: _Step, code: str) -> None:
         kind, what = step
-        last = steps[-1] if steps else (None, None)
+        last: _Step = steps[-1] if steps else (-1, None)
         if kind == _SCALAR and last[0] == _SCALAR:  # a run of scalars
             steps[-1] = (_SCALARS, (last[1], what))
         elif kind == _SCALAR and last[0] == _SCALARS:
@@ -423,7 +424,7 @@ def _codec(
     scalars = ["<"]
     scalar_names: list[str] = []
     int_names: list[str] = []
-    int_arrays: list[tuple[str, int, int]] = []
+    int_arrays: list[tuple[np.dtype[Any], int, int]] = []
     offset = 0
     for name, code, count in layout:
         offsets[name] = offset
@@ -444,7 +445,7 @@ def _codec(
                 float_views.append(view)
         elif count > 1 and not name.startswith("_"):
             int_names.append(name)
-            int_arrays.append((np.dtype("<" + code).str, count, offset))
+            int_arrays.append((np.dtype("<" + code), count, offset))
         offset += count * width
     names = (*scalar_names, *int_names, *(name for name, _ in float_views))
     if sorted(names) != sorted(f.name for f in fields(cls)):

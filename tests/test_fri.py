@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import struct
 import warnings
+from typing import Any
 
 import numpy as np
 import pytest
@@ -527,7 +528,7 @@ def random_floats(rng: np.random.Generator, n: int) -> np.ndarray:
     return x
 
 
-def random_message(rng: np.random.Generator, cls: type[FriMsr] | type[FriCmd]) -> FriMsr | FriCmd:
+def random_message(rng: np.random.Generator, cls: type[FriMsr] | type[FriCmd]) -> Any:
     kw: dict[str, object] = {}
     for f in dataclasses.fields(cls):
         default = getattr(cls(), f.name)
@@ -593,7 +594,8 @@ def test_encode_names_the_first_non_finite_field_before_any_range_error() -> Non
     [("real_data", np.full(16, 1e39)), ("mass_matrix", np.full(49, -1e300)), ("latency", 4e38)],
 )
 def test_encode_names_the_field_beyond_float32(name: str, value: object) -> None:
-    msr = dataclasses.replace(full_msr(), **{name: value})
+    changes: dict[str, Any] = {name: value}
+    msr = dataclasses.replace(full_msr(), **changes)
     with pytest.raises(ValueError, match=rf"^FriMsr\.{name}: finite value outside float32 range"):
         fri.encode_msr(msr)
 
@@ -647,16 +649,34 @@ def test_decoded_fields_are_exact_widenings_with_the_dataclass_types() -> None:
             ref = struct.unpack(REF_MSR_FORMAT if cls is FriMsr else REF_CMD_FORMAT, data)
             flat: list[object] = []
             for f in dataclasses.fields(cls):
-                v = getattr(got, f.name)
+                v: Any = getattr(got, f.name)
                 if isinstance(v, np.ndarray):
                     assert v.dtype == (np.float64 if v.dtype.kind == "f" else np.int64)
                     assert not v.flags.writeable and v.shape == (v.size,)
                     flat += v.tolist()
                 else:
                     assert type(v) is (float if f.type == "float" else int), f.name
-                    flat.append(v & 0xFFFF if f.name == "quality" else v)
+                    flat.append(int(v) & 0xFFFF if f.name == "quality" else v)
                 if f.name == "refl_seq":
                     flat += [len(data), 0x2006 if cls is FriMsr else 0x1005]
                 if f.name == "bool_data":
                     flat.append(0)  # fill
             assert tuple(flat) == ref
+
+
+def test_torque_cmd_copies_tau_and_hands_out_read_only_arrays() -> None:
+    tau = np.ones(7)
+    cmd = fri.torque_cmd(full_msr(), tau, 1)
+    tau[0] = 5.0
+    assert cmd.add_jnt_trq[0] == 1.0
+    for c in (cmd, fri.mirror_cmd(full_msr(), 1)):
+        for name in ("add_jnt_trq", "jnt_pos", "jnt_stiffness"):
+            with pytest.raises(ValueError):
+                getattr(c, name)[0] = 1.0
+
+
+def test_mirror_cmd_checks_send_seq_as_torque_cmd_does() -> None:
+    with pytest.raises(ValueError, match=r"^torque_cmd\.send_seq: 65536 outside \[0, 65535\]$"):
+        fri.mirror_cmd(full_msr(), 65536)
+    with pytest.raises(ValueError, match=r"^torque_cmd\.send_seq: expected int, got bool$"):
+        fri.mirror_cmd(full_msr(), True)
