@@ -348,6 +348,7 @@ class _Codec:
     plan: tuple[_Step, ...]  # the packer's values after the header
     float_arrays: operator.itemgetter[Any] | None  # dict -> float arrays, if joined by numpy
     array_slots: int  # float32 slots in the float arrays
+    array_types: tuple[type, ...]  # np.ndarray for each float array
     finite_scalars: tuple[str, ...]
     # decoding
     scalars: struct.Struct  # every scalar field (the rest as pad bytes), quality signed
@@ -465,6 +466,7 @@ def _codec(
         plan=plan,
         float_arrays=operator.itemgetter(*array_names) if numpy_floats else None,
         array_slots=array_slots,
+        array_types=(np.ndarray,) * len(array_names),
         finite_scalars=tuple(n for n, c, k in layout if k == 1 and c == "f" and n in finite),
         scalars=struct.Struct("".join(scalars)),
         quality_at=scalar_names.index("quality") if "quality" in scalar_names else -1,
@@ -534,7 +536,10 @@ def _encode(c: _Codec, msg: Any) -> bytes:
     isfinite = math.isfinite
     try:
         if c.float_arrays is not None:
-            floats = np.concatenate(c.float_arrays(d))
+            arrays = c.float_arrays(d)
+            if tuple(map(type, arrays)) != c.array_types:  # concatenate would take lists
+                raise _Unchecked
+            floats = np.concatenate(arrays)
             if (
                 floats.dtype != _F8
                 or len(floats) != c.array_slots

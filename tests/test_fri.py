@@ -680,3 +680,13 @@ def test_mirror_cmd_checks_send_seq_as_torque_cmd_does() -> None:
         fri.mirror_cmd(full_msr(), 65536)
     with pytest.raises(ValueError, match=r"^torque_cmd\.send_seq: expected int, got bool$"):
         fri.mirror_cmd(full_msr(), True)
+
+
+def test_encode_of_a_hand_built_message_with_a_list_for_an_array_raises_as_before() -> None:
+    msr, cmd = FriMsr(), FriCmd()
+    msr.__dict__["gravity"] = [0.0] * 7  # as a builder bypassing the constructor's checks
+    cmd.__dict__["jnt_pos"] = [0.0] * 7
+    with pytest.raises(AttributeError):
+        fri.encode_msr(msr)
+    with pytest.raises(AttributeError):
+        fri.encode_cmd(cmd)
