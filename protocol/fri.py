@@ -297,8 +297,8 @@ class FriCmd:
 #
 # Encoding packs the datagram with one struct from a flat list of values, built by a precomputed
 # plan. Small float arrays go in as Python floats (``tolist``; struct rounds to float32 and
-# refuses values beyond its range; a finite field is checked with one sum, finite iff every
-# term is). Where the float arrays are many (the MSR's), they are joined with one numpy
+# refuses values beyond its range; a finite field is checked with one sum, which is finite only
+# if every term is). Where the float arrays are many (the MSR's), they are joined with one numpy
 # concatenation instead, checked with one comparison (|x| <= float32 max: finite, and the cast
 # cannot overflow), cast in one go and packed as "Ns" bytes fields; numpy's cast rounds to
 # nearest as struct does. A message this fast path cannot vouch for (a non-finite value in a
