@@ -358,6 +358,7 @@ class _Codec:
     float_slots: np.ndarray  # the datagram's float32 slots, in wire order
     float_views: operator.itemgetter[Any]  # their widening -> the float arrays (views)
     finite_views: tuple[tuple[str, slice], ...]  # (name, slots among float_slots) if finite
+    finite_slots: np.ndarray  # the finite fields' slots among float_slots
     names: tuple[str, ...]  # the fields in decoding order: scalars, int arrays, float arrays
 
 
@@ -475,6 +476,9 @@ def _codec(
         float_slots=np.array(float_slots, dtype=np.intp),
         float_views=operator.itemgetter(*(slots for _, slots in float_views)),
         finite_views=tuple(finite_views),
+        finite_slots=np.array(
+            [i for _, sl in finite_views for i in range(sl.start, sl.stop)], dtype=np.intp
+        ),
         names=names,
     )
 
@@ -582,9 +586,12 @@ def _widen_checked(c: _Codec, f4: np.ndarray) -> np.ndarray:
     """The float32 slots widened when some are NaN or inf; FriDecodeError for a finite field."""
     with np.errstate(invalid="ignore"):  # widening a signalling NaN sets the invalid flag
         f64 = f4.astype(np.float64)
-    for name, slots in c.finite_views:
-        if not np.isfinite(f64[slots]).all():
-            raise FriDecodeError(f"{c.cls.__name__}.{name}: non-finite value")
+    # float32 values cannot overflow a float64 sum: the sum is finite iff every term is.
+    # (A Python sum: inf - inf gives nan without a numpy warning.)
+    if not math.isfinite(sum(f64[c.finite_slots].tolist())):
+        for name, slots in c.finite_views:
+            if not np.isfinite(f64[slots]).all():
+                raise FriDecodeError(f"{c.cls.__name__}.{name}: non-finite value")
     return f64
 
 
