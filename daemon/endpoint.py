@@ -11,7 +11,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from protocol.messages import CommandMode, JointState, SessionState, TorqueCommand
+from protocol.checks import all_finite
+from protocol.messages import CommandMode, JointState, Quality, SessionState, TorqueCommand
+from protocol.robot import N_JOINTS
 
 
 class Endpoint(Protocol):
@@ -36,6 +38,12 @@ class InprocRobot(Protocol):
     def stop(self, reason: str = ...) -> None: ...
 
 
+def _fresh_vector(a: object) -> bool:
+    """A read-only, finite float64 (7,) array (what JointState keeps)."""
+    return (type(a) is np.ndarray and a.dtype == np.float64 and a.shape == (N_JOINTS,)
+            and not a.flags.writeable and all_finite(a))
+
+
 class InprocEndpoint:
     """Lockstep endpoint around an in-process robot: read() measures, write() steps one period.
 
@@ -56,15 +64,17 @@ class InprocEndpoint:
     def read(self, timeout_s: float) -> JointState | None:
         q, dq, tau_msr, tau_ext = self.robot.measure()
         self.tau_ext = tau_ext
-        state = JointState(
-            seq=self._seq & 0xFFFF,
-            t_ns=self._seq * self.dt_ns,
-            q=q,
-            dq=dq,
-            tau_msr=tau_msr,
-            tau_ext=tau_ext,
-            state=SessionState.MON if self.robot.stopped else SessionState.CMD,
-        )
+        seq, session = self._seq, SessionState.MON if self.robot.stopped else SessionState.CMD
+        if all(_fresh_vector(a) for a in (q, dq, tau_msr, tau_ext)):
+            # measure() handed out finite read-only float64 (7,) copies: what JointState's
+            # checks would make of them, so skip its copies (~12 us per tick)
+            state: JointState = object.__new__(JointState)
+            state.__dict__.update(seq=seq & 0xFFFF, t_ns=seq * self.dt_ns, q=q, dq=dq,
+                                  tau_msr=tau_msr, tau_ext=tau_ext, state=session,
+                                  quality=Quality.PERFECT)
+        else:  # anything else gets the full checks (and their ValueError naming the field)
+            state = JointState(seq=seq & 0xFFFF, t_ns=seq * self.dt_ns, q=q, dq=dq,
+                               tau_msr=tau_msr, tau_ext=tau_ext, state=session)
         self._stats["states"] += 1
         return state
 

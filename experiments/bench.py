@@ -9,7 +9,9 @@
 - gc_policy_step_us: the CA+eAVA step under the garbage-collector policies default, freeze
   (collect and freeze start-up objects: the loop's policy) and disable;
 - machine: cores, CPU model, Python and package versions.
-Transport figures (lockstep_speed.zenoh/fri, realtime.*) are added by the transport benchmarks.
+Transport figures (lockstep_speed.zenoh/fri, realtime.*, and realtime_floor.*: the same 1 kHz
+round trip with a bare echo instead of the sim and the daemon) are added by
+``experiments.transport_bench``.
 """
 
 from __future__ import annotations
@@ -198,6 +200,8 @@ def main(args: argparse.Namespace) -> int:
         print(f"lockstep {k}: {v:.2f} x real time")
     for k, v in res.get("realtime", {}).items():
         print(f"realtime {k}: {json.dumps(v)}")
+    for k, v in res.get("realtime_floor", {}).items():
+        print(f"realtime floor (bare echo) {k}: {json.dumps(v)}")
     print(f"telemetry push: {res['telemetry_us_per_tick_off']:.2f} us (off), "
           f"{res['telemetry_us_per_tick']:.2f} us (save)")
     return 0
