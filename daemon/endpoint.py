@@ -12,7 +12,14 @@ from typing import Any, Protocol
 import numpy as np
 
 from protocol.checks import all_finite
-from protocol.messages import CommandMode, JointState, Quality, SessionState, TorqueCommand
+from protocol.messages import (
+    CommandMode,
+    JointState,
+    Quality,
+    SessionState,
+    TorqueCommand,
+    trusted,
+)
 from protocol.robot import N_JOINTS
 
 
@@ -64,17 +71,14 @@ class InprocEndpoint:
     def read(self, timeout_s: float) -> JointState | None:
         q, dq, tau_msr, tau_ext = self.robot.measure()
         self.tau_ext = tau_ext
-        seq, session = self._seq, SessionState.MON if self.robot.stopped else SessionState.CMD
-        if all(_fresh_vector(a) for a in (q, dq, tau_msr, tau_ext)):
-            # measure() handed out finite read-only float64 (7,) copies: what JointState's
-            # checks would make of them, so skip its copies (~12 us per tick)
-            state: JointState = object.__new__(JointState)
-            state.__dict__.update(seq=seq & 0xFFFF, t_ns=seq * self.dt_ns, q=q, dq=dq,
-                                  tau_msr=tau_msr, tau_ext=tau_ext, state=session,
-                                  quality=Quality.PERFECT)
-        else:  # anything else gets the full checks (and their ValueError naming the field)
-            state = JointState(seq=seq & 0xFFFF, t_ns=seq * self.dt_ns, q=q, dq=dq,
-                               tau_msr=tau_msr, tau_ext=tau_ext, state=session)
+        seq = self._seq
+        values = dict(seq=seq & 0xFFFF, t_ns=seq * self.dt_ns, q=q, dq=dq, tau_msr=tau_msr,
+                      tau_ext=tau_ext, quality=Quality.PERFECT,
+                      state=SessionState.MON if self.robot.stopped else SessionState.CMD)
+        # finite read-only float64 (7,) arrays (what a Plant's measure() hands out) are what
+        # JointState's checks would make: skip its copies; anything else gets the checks
+        fresh = all(_fresh_vector(a) for a in (q, dq, tau_msr, tau_ext))
+        state = trusted(JointState, **values) if fresh else JointState(**values)
         self._stats["states"] += 1
         return state
 

@@ -6,9 +6,9 @@ Time on the wire is integer nanoseconds. Joints in order A1, A2, E1, A3, A4, A5,
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from enum import IntEnum
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -44,10 +44,12 @@ class CommandMode(IntEnum):
 
 
 _E = TypeVar("_E", bound=IntEnum)
+_M = TypeVar("_M")
 _F8 = np.dtype(np.float64)
-_SESSION_STATES = {m.value: m for m in SessionState}
-_QUALITIES = {m.value: m for m in Quality}
-_COMMAND_MODES = {m.value: m for m in CommandMode}
+# int value -> member, for decoders and the constructors' checks
+SESSION_STATES: Mapping[int, SessionState] = {m.value: m for m in SessionState}
+QUALITIES: Mapping[int, Quality] = {m.value: m for m in Quality}
+COMMAND_MODES: Mapping[int, CommandMode] = {m.value: m for m in CommandMode}
 
 
 def joint_vector(name: str, value: object) -> np.ndarray:
@@ -90,8 +92,8 @@ class JointState:
     def __post_init__(self) -> None:
         for name in ("q", "dq", "tau_msr", "tau_ext"):
             object.__setattr__(self, name, joint_vector(f"JointState.{name}", getattr(self, name)))
-        object.__setattr__(self, "state", _enum(SessionState, _SESSION_STATES, self.state))
-        object.__setattr__(self, "quality", _enum(Quality, _QUALITIES, self.quality))
+        object.__setattr__(self, "state", _enum(SessionState, SESSION_STATES, self.state))
+        object.__setattr__(self, "quality", _enum(Quality, QUALITIES, self.quality))
 
     @property
     def t(self) -> float:
@@ -111,4 +113,23 @@ class TorqueCommand:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "tau", joint_vector("TorqueCommand.tau", self.tau))
-        object.__setattr__(self, "mode", _enum(CommandMode, _COMMAND_MODES, self.mode))
+        object.__setattr__(self, "mode", _enum(CommandMode, COMMAND_MODES, self.mode))
+
+
+_FIELD_NAMES: dict[type, frozenset[str]] = {
+    cls: frozenset(f.name for f in fields(cls)) for cls in (JointState, TorqueCommand)
+}
+
+
+def trusted(cls: type[_M], **values: Any) -> _M:
+    """A ``cls`` (JointState or TorqueCommand) from values the caller has already checked as the
+    constructor would: finite read-only float64 (7,) arrays, ints, enum members. No checks and
+    no copies (the constructor's cost ~5-20 us per message in the 1 kHz loop). Every field must
+    be given: TypeError naming the difference otherwise."""
+    names = _FIELD_NAMES[cls]
+    if values.keys() != names:
+        raise TypeError(f"trusted({cls.__name__}): missing {sorted(names - values.keys())}, "
+                        f"unknown {sorted(values.keys() - names)}")
+    obj = object.__new__(cls)
+    obj.__dict__.update(values)
+    return obj

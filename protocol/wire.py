@@ -23,12 +23,13 @@ import numpy as np
 
 from protocol.checks import all_finite, checked_int
 from protocol.messages import (
+    COMMAND_MODES,
     MESSAGE_VERSION,
-    CommandMode,
+    QUALITIES,
+    SESSION_STATES,
     JointState,
-    Quality,
-    SessionState,
     TorqueCommand,
+    trusted,
 )
 from protocol.robot import N_JOINTS
 
@@ -46,16 +47,13 @@ _MAX_NDIM = 32
 
 _STATE_FIELDS = ("seq", "t_ns", "q", "dq", "tau_msr", "tau_ext", "state", "quality")
 _COMMAND_FIELDS = ("seq", "state_seq", "tau", "mode")
-_SESSION_STATES: dict[int, IntEnum] = {m.value: m for m in SessionState}
-_QUALITIES: dict[int, IntEnum] = {m.value: m for m in Quality}
-_COMMAND_MODES: dict[int, IntEnum] = {m.value: m for m in CommandMode}
 _STATE_KEYS = frozenset(("v", "type", *_STATE_FIELDS))
 _COMMAND_KEYS = frozenset(("v", "type", *_COMMAND_FIELDS))
 _STATUS_KEYS = frozenset(("v", "type", "data"))
 
 
-# Decoding builds the dataclasses without re-running their checks (it has done them, and the
-# constructor's copies cost ~20 us); refuse to import if the message definitions drift from this.
+# Encoder and decoder list the fields one by one (decoding has done the constructor's checks and
+# builds with messages.trusted); refuse to import if the message definitions drift from them.
 if (
     tuple(f.name for f in fields(JointState)) != _STATE_FIELDS
     or tuple(f.name for f in fields(TorqueCommand)) != _COMMAND_FIELDS
@@ -202,7 +200,7 @@ def _dec_int(obj: dict[Any, Any], what: str, name: str) -> int:
     return v
 
 
-def _dec_enum(obj: dict[Any, Any], what: str, name: str, members: dict[int, IntEnum]) -> Any:
+def _dec_enum(obj: dict[Any, Any], what: str, name: str, members: Mapping[int, IntEnum]) -> Any:
     v = _dec_int(obj, what, name)
     member = members.get(v)
     if member is None:
@@ -235,30 +233,21 @@ def _dec_vecs(obj: dict[Any, Any], what: str, names: tuple[str, ...]) -> np.ndar
     return np.frombuffer(raw, dtype=_F8).reshape(len(names), N_JOINTS)
 
 
-def _make(cls: type[Any], fields: dict[str, Any]) -> Any:
-    """An instance of frozen dataclass ``cls`` from already validated fields (no __post_init__)."""
-    obj = object.__new__(cls)
-    obj.__dict__.update(fields)
-    return obj
-
-
 def decode_state(data: Buffer) -> JointState:
     """msgpack bytes → JointState (arrays float64, read-only). Raises only DecodeError."""
     w = "JointState"
     obj = _unpack(data, w, STATE_TAG, _STATE_KEYS)
     q, dq, tau_msr, tau_ext = _dec_vecs(obj, w, ("q", "dq", "tau_msr", "tau_ext"))
-    return _make(
+    return trusted(
         JointState,
-        {
-            "seq": _dec_int(obj, w, "seq"),
-            "t_ns": _dec_int(obj, w, "t_ns"),
-            "q": q,
-            "dq": dq,
-            "tau_msr": tau_msr,
-            "tau_ext": tau_ext,
-            "state": _dec_enum(obj, w, "state", _SESSION_STATES),
-            "quality": _dec_enum(obj, w, "quality", _QUALITIES),
-        },
+        seq=_dec_int(obj, w, "seq"),
+        t_ns=_dec_int(obj, w, "t_ns"),
+        q=q,
+        dq=dq,
+        tau_msr=tau_msr,
+        tau_ext=tau_ext,
+        state=_dec_enum(obj, w, "state", SESSION_STATES),
+        quality=_dec_enum(obj, w, "quality", QUALITIES),
     )
 
 
@@ -267,14 +256,12 @@ def decode_command(data: Buffer) -> TorqueCommand:
     w = "TorqueCommand"
     obj = _unpack(data, w, COMMAND_TAG, _COMMAND_KEYS)
     (tau,) = _dec_vecs(obj, w, ("tau",))
-    return _make(
+    return trusted(
         TorqueCommand,
-        {
-            "seq": _dec_int(obj, w, "seq"),
-            "state_seq": _dec_int(obj, w, "state_seq"),
-            "tau": tau,
-            "mode": _dec_enum(obj, w, "mode", _COMMAND_MODES),
-        },
+        seq=_dec_int(obj, w, "seq"),
+        state_seq=_dec_int(obj, w, "state_seq"),
+        tau=tau,
+        mode=_dec_enum(obj, w, "mode", COMMAND_MODES),
     )
 
 

@@ -38,7 +38,7 @@ import numpy as np
 import zenoh
 
 from protocol import keys
-from protocol.messages import CommandMode, JointState, SessionState, TorqueCommand
+from protocol.messages import CommandMode, JointState, SessionState, TorqueCommand, trusted
 from protocol.robot import N_JOINTS
 from protocol.wire import decode_command, encode_state, encode_status
 from sim_server.plant import Plant
@@ -164,10 +164,9 @@ class ZenohFrontend:
         if p.tick == 0:  # before physics the arm rests held: the joint sensors read gravity
             tau_msr = p.box_gravity(q)  # (the daemon's rate limiter ramps from it), not zero
             tau_msr.setflags(write=False)
-        # measure() hands out finite read-only (7,) copies, what JointState's checks would make;
-        # skipping its copies saves ~20 us per cycle.
-        state: JointState = object.__new__(JointState)
-        state.__dict__.update(
+        # measure() hands out finite read-only (7,) copies, what JointState's checks would make
+        state = trusted(
+            JointState,
             seq=seq,
             t_ns=p.tick * TICK_NS,
             q=q,

@@ -438,3 +438,18 @@ def test_encode_decode_run_well_within_a_control_period() -> None:
         wire.decode_command(wire.encode_command(command))
     per_cycle = (time.perf_counter() - t0) / n
     assert per_cycle < 500e-6  # both round trips, 1 ms cycle; typically ~30 us
+
+
+def test_trusted_builds_without_copies_and_refuses_a_missing_field() -> None:
+    from protocol.messages import trusted
+
+    q = np.zeros(7)
+    q.setflags(write=False)
+    s = trusted(JointState, seq=1, t_ns=2, q=q, dq=q, tau_msr=q, tau_ext=q,
+                state=SessionState.CMD, quality=Quality.OK)
+    assert s.q is q and s.quality == Quality.OK and s.t == 2e-9
+    with pytest.raises(TypeError, match=r"missing \['quality'\]"):
+        trusted(JointState, seq=1, t_ns=2, q=q, dq=q, tau_msr=q, tau_ext=q,
+                state=SessionState.CMD)
+    with pytest.raises(TypeError, match=r"unknown \['extra'\]"):
+        trusted(TorqueCommand, seq=1, state_seq=1, tau=q, mode=CommandMode.TORQUE, extra=0)

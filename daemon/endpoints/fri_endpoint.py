@@ -24,7 +24,6 @@ from __future__ import annotations
 import logging
 import socket
 import time
-from dataclasses import fields
 
 import numpy as np
 
@@ -40,7 +39,14 @@ from protocol.fri import (
     mirror_cmd,
     torque_cmd,
 )
-from protocol.messages import CommandMode, JointState, Quality, SessionState, TorqueCommand
+from protocol.messages import (
+    QUALITIES,
+    SESSION_STATES,
+    CommandMode,
+    JointState,
+    TorqueCommand,
+    trusted,
+)
 from protocol.robot import DT
 
 log = logging.getLogger(__name__)
@@ -49,12 +55,6 @@ RECV_BUFFER = 2048  # > MSR size, so an oversized datagram is seen as such, not 
 MAX_PERIOD_S = 0.1  # FRI cycles are 1..100 ms; a desiredMsrSampleTime outside is ignored
 
 Address = tuple[str, int]
-_SESSION_STATES = {m.value: m for m in SessionState}
-_QUALITIES = {m.value: m for m in Quality}
-if tuple(f.name for f in fields(JointState)) != (
-    "seq", "t_ns", "q", "dq", "tau_msr", "tau_ext", "state", "quality"
-):
-    raise ImportError("daemon.endpoints.fri_endpoint: field list out of date with JointState")
 
 
 def _resolve(host: str, port: int, what: str) -> tuple[socket.AddressFamily, Address]:
@@ -204,19 +204,18 @@ class FriEndpoint:
             self._stats["nonmonotone"] += 1
         self._t_ns = t_ns
         # decode_msr has checked what JointState's constructor would (finite, read-only (7,)
-        # float64 arrays; dq from them is too); skipping its copies saves ~30 us per state.
-        state: JointState = object.__new__(JointState)
-        state.__dict__.update(
+        # float64 arrays; dq from them is too)
+        return trusted(
+            JointState,
             seq=msr.send_seq,
             t_ns=t_ns,
             q=msr.msr_jnt_pos,
             dq=dq,
             tau_msr=msr.msr_jnt_trq,
             tau_ext=msr.est_ext_jnt_trq,
-            state=_SESSION_STATES[msr.state],
-            quality=_QUALITIES[msr.quality],
+            state=SESSION_STATES[msr.state],
+            quality=QUALITIES[msr.quality],
         )
-        return state
 
     # --- CMD out ---------------------------------------------------------------------------
 
