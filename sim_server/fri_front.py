@@ -49,7 +49,7 @@ import numpy as np
 from protocol import fri
 from protocol.messages import Quality, SessionState
 from protocol.robot import DT, FLANGE_BODY, N_JOINTS
-from sim_server.plant import Plant
+from sim_server.plant import Plant, gravity_at
 from sim_server.server import LinkQuality
 
 DEFAULT_REMOTE = ("127.0.0.1", fri.FRI_DEFAULT_PORT)
@@ -157,13 +157,8 @@ class FriFrontend:
     def _box_model(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(gravity (7,), jacobian (42,), mass matrix (49,), flange frame (12,)) at q."""
         m, d = self._m, self._d
-        d.qpos[:] = q
-        d.qvel[:] = 0.0
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_comPos(m, d)
+        gravity_at(m, d, q, self._grav)
         mujoco.mj_makeM(m, d)
-        mujoco.mj_comVel(m, d)
-        mujoco.mj_rne(m, d, 0, self._grav)
         mujoco.mj_jacBody(m, d, self._jacp, self._jacr, self._flange)
         mujoco.mj_fullM(m, d, self._mass)
         r = self._jacr

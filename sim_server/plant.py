@@ -34,6 +34,18 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
+def gravity_at(m: mujoco.MjModel, d: mujoco.MjData, q: np.ndarray, out: np.ndarray) -> None:
+    """g(q) of model ``m`` into ``out`` (nv,), using ``d`` as scratch: RNE without the inertial
+    term at zero velocity, C(q, 0) 0 + g(q) = g(q). Leaves d's kinematics and COM positions at q
+    (what mj_makeM and mj_jacBody need next)."""
+    d.qpos[:] = q
+    d.qvel[:] = 0.0
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_comPos(m, d)
+    mujoco.mj_comVel(m, d)
+    mujoco.mj_rne(m, d, 0, out)
+
+
 class Plant:
     """MuJoCo LWR IV+ plant. ``cfg``: scenario; ``seed``: measurement-noise seed; ``q0``: initial
     pose [rad] (zeros if None); ``stop_on_limit``: stop and hold on the first limit violation
@@ -200,7 +212,7 @@ class Plant:
             # Hold: the motor torque is g_box(q) + K (q_stop - q) - D dq; MuJoCo applies the
             # spring-damper part as joint stiffness/damping (implicit), the actuators g_box(q).
             g, qpos = self._g_box, self._qpos
-            self._box_gravity_into(qpos, g)
+            gravity_at(self.box_model, self.box_data, qpos, g)
             np.minimum(g, self._tau_max, out=g)
             np.maximum(g, self._tau_min, out=g)
             self._ctrl[:] = g
@@ -338,18 +350,8 @@ class Plant:
         """Gravity torque [Nm] at pose q [rad] from the box's nominal model (no payload).
         Uses the plant's box_data scratch: call from the thread that steps the plant."""
         out = np.zeros(N_JOINTS)
-        self._box_gravity_into(np.asarray(q, dtype=float), out)
+        gravity_at(self.box_model, self.box_data, np.asarray(q, dtype=float), out)
         return out
-
-    def _box_gravity_into(self, q: np.ndarray, out: np.ndarray) -> None:
-        # RNE without the inertial term at zero velocity: C(q, 0) 0 + g(q) = g(q).
-        m, d = self.box_model, self.box_data
-        d.qpos[:] = q
-        d.qvel[:] = 0.0
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_comPos(m, d)
-        mujoco.mj_comVel(m, d)
-        mujoco.mj_rne(m, d, 0, out)
 
     @property
     def t(self) -> float:
