@@ -131,14 +131,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.setswitchinterval(5e-5)
     parser = build_parser(argv)
     args = parser.parse_args(argv)
-    from daemon.errors import ConfigError
-
     try:
         return int(args._main(args) or 0)
-    except ConfigError as e:
-        print(f"eava {args.command}: {e}", file=sys.stderr)
-        return 2
-    except ValueError as e:
+    except ValueError as e:  # bad input, named (ConfigError is one)
         print(f"eava {args.command}: {e}", file=sys.stderr)
         return 2
 
