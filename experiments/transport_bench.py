@@ -7,6 +7,8 @@ FRI 1.x, with `eava sim` and `eava daemon` as two processes on 127.0.0.1.
   in_time_fraction (cycles answered before the next cycle, counted from the first answer),
   rtt_p50_us / rtt_p99_us / rtt_max_us (state sent -> answering command received, at the
   server), worst_late_us (the largest round trip beyond one period; 0 if none), and the counts;
+  commanded_s: physics seconds run (the plant steps only once the session commands: a run whose
+  box never reached CMD, or stopped early, ends ``seconds`` + 30 s after start, ``timed_out``);
 - realtime_floor.{udp,zenoh}: the same figures for a bare echo: this process sends a payload of
   the state's size at 1 kHz on the server's clock and another process sends one back at once,
   with no simulation and no controller (UDP: a blocking ``recvfrom`` loop; Zenoh: a subscriber
@@ -58,8 +60,13 @@ def realtime(transport: str, seconds: float = 30.0) -> dict[str, Any]:
         d = subprocess.Popen(dmn, stdout=dlog, stderr=subprocess.STDOUT, env=env)
         time.sleep(0.5) if transport == "fri" else None  # the daemon binds its UDP port first
         s = subprocess.Popen(sim, stdout=slog, stderr=subprocess.STDOUT, env=env)
+        timed_out = False
         try:
-            s.wait(timeout=seconds + 120)
+            s.wait(timeout=seconds + 30)
+        except subprocess.TimeoutExpired:
+            # physics (and so --duration) advances only once the box has commanded: a box that
+            # never reached CMD, or fell back early, is stopped here with its figures so far
+            timed_out = True
         finally:
             for p in (s, d):
                 if p.poll() is None:
@@ -72,24 +79,19 @@ def realtime(transport: str, seconds: float = 30.0) -> dict[str, Any]:
     with np.load(trace) as z:
         rtt_ns = z["rtt_ns"]
     answered = np.flatnonzero(rtt_ns >= 0)
-    first = int(answered[0]) if answered.size else len(rtt_ns)
-    window = rtt_ns[first:]
-    rtt_us = window[window >= 0] * 1e-3
-    in_time = float(np.count_nonzero((window >= 0) & (window * 1e-3 <= PERIOD_US)))
+    window = rtt_ns[int(answered[0]) if answered.size else len(rtt_ns):]
     return {
         "seconds": seconds,
+        **_rtt_figures(np.where(window >= 0, window * 1e-3, np.nan)),
         "cycles": int(len(rtt_ns)),
         "cycles_from_first_answer": int(len(window)),
-        "in_time_fraction": in_time / max(1, len(window)),
-        "missed": int(np.count_nonzero(window < 0)),
-        "rtt_p50_us": float(np.percentile(rtt_us, 50)) if rtt_us.size else None,
-        "rtt_p99_us": float(np.percentile(rtt_us, 99)) if rtt_us.size else None,
-        "rtt_max_us": float(rtt_us.max()) if rtt_us.size else None,
-        "worst_late_us": float(max(0.0, rtt_us.max() - PERIOD_US)) if rtt_us.size else None,
+        "commanded_s": st.get("t_s"),
+        "timed_out": timed_out,
         "server_clock_late": st.get("clock_late"),
         "server_clock_missed": st.get("clock_missed"),
         "final_state": st.get("state"),
         "quality": st.get("quality"),
+        **({"cmd_entries": st["cmd_entries"]} if "cmd_entries" in st else {}),
     }
 
 
