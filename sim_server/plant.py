@@ -1,9 +1,22 @@
 """The simulated LWR IV+ at 1 kHz, as the KUKA controller box runs it in torque mode.
 
-One ``step(tau)`` is one box cycle: the limit monitor checks the command, the command is clipped
-to the torque limits, the scenario's disturbances (impulses, pushes) are added, MuJoCo applies the
-joint friction, and one 1 ms ``mj_step`` integrates. After a limit violation the box stops
-commanding and holds the arm itself (``stop_on_limit``).
+One ``step(tau)`` is one 1 ms physics step: the limit monitor checks the command, the command is
+clipped to the torque limits, the scenario's disturbances (impulses, pushes) are added, MuJoCo
+applies the joint friction, and one 1 ms ``mj_step`` integrates. After a limit violation the box
+stops commanding and holds the arm itself (``stop_on_limit``).
+
+Two ways to command (the torque monitor checks the total motor torque in both):
+
+- plain torque (the default, the Zenoh front-end): ``step(tau)`` applies tau, the full torque.
+- the box's joint impedance (``command_impedance(q_ref, k, damping)``, the FRI box in CMD): every
+  step applies tau = tau_add + g_box(q) + k (q_ref - q) - D dq with the step's own q, dq, where
+  tau_add is ``step``'s argument; g_box(q) is re-evaluated per step and the spring-damper is
+  written into MuJoCo's joint stiffness, qpos_spring and dof_damping (on top of the scenario's
+  friction) so the damping is integrated implicitly. It lasts until ``command_torque``, a stop
+  or a reset. With k = D = 0 it is pure torque control with gravity compensation. The spring is
+  explicit, the damping implicit: a step is stable while DT^2 k < 4 I + 2 DT D (I the joint's
+  true inertia). Without armature A6 (joint 7, I = 4.7e-5 kg m^2 bare) needs D > DT k / 2,
+  e.g. D = 0.14 Nm s/rad at k = 200 (damping ratio 0.7): an undamped k = 200 diverges there.
 
 Hold (the box's fallback, also ``stop()``): tau = g_box(q) + K (q_stop - q) - D dq, with
 g_box the gravity of the *nominal* robot (no payload: the box knows only its configured load),
@@ -84,6 +97,12 @@ class Plant:
         self._damping0 = self.model.dof_damping.copy()  # the scenario's viscous friction
         self._stiffness0 = self.model.jnt_stiffness.copy()
         self._spring0 = self.model.qpos_spring.copy()
+        # The box's joint impedance (command_impedance): off, or its stiffness and damping.
+        self._imp = False
+        self._imp_k = np.zeros(N_JOINTS)
+        self._imp_d = np.zeros(N_JOINTS)
+        self._imp_q = np.zeros(N_JOINTS)
+        self._tau_cmd = np.zeros(N_JOINTS)  # total motor torque of the step (impedance mode)
 
         # Disturbance schedules on the tick grid.
         self._impulses = [
@@ -170,6 +189,7 @@ class Plant:
             return
         self.stopped = True
         self.stop_tick = self.tick
+        self._imp = False  # the hold replaces the commanded impedance
         self._q_stop = self.data.qpos.copy()
         self.model.jnt_stiffness[:] = self._stiffness0 + self._hold_k
         self.model.qpos_spring[:] = self._q_stop
@@ -182,19 +202,78 @@ class Plant:
         self.stopped = False
 
     def _release_hold(self) -> None:
+        self._imp = False
         self.model.jnt_stiffness[:] = self._stiffness0
         self.model.qpos_spring[:] = self._spring0
         self.model.dof_damping[:] = self._damping0
 
+    # --- command modes -----------------------------------------------------------------------
+
+    def command_impedance(
+        self, q_ref: np.ndarray, stiffness: np.ndarray, damping: np.ndarray
+    ) -> None:
+        """The box's joint impedance for the steps that follow (module docstring): each step
+        applies step's tau + g_box(q) + stiffness (q_ref - q) - damping dq. q_ref [rad],
+        stiffness [Nm/rad], damping [Nm s/rad]: (7,), finite, stiffness and damping >= 0.
+        Ignored while stopped (the hold owns the joints); cleared by a stop, a reset or
+        ``command_torque``."""
+        q_ref = np.asarray(q_ref, dtype=float)
+        k = np.asarray(stiffness, dtype=float)
+        d = np.asarray(damping, dtype=float)
+        for name, v in (("q_ref", q_ref), ("stiffness", k), ("damping", d)):
+            if v.shape != (N_JOINTS,) or not np.isfinite(v).all():
+                raise ValueError(f"Plant.command_impedance: {name} must be 7 finite numbers")
+        if not (k.min() >= 0.0 and d.min() >= 0.0):
+            raise ValueError("Plant.command_impedance: stiffness and damping must be >= 0")
+        if self.stopped:
+            return
+        self._imp = True
+        self._imp_q[:] = q_ref
+        self._imp_k[:] = k
+        self._imp_d[:] = d
+        m, k0 = self.model, self._stiffness0
+        k_total = k0 + k
+        m.jnt_stiffness[:] = k_total
+        # One spring with the scenario's: k0 (s0 - q) + k (q_ref - q) = (k0 + k) (s - q).
+        has = k_total > 0.0
+        m.qpos_spring[:] = np.where(
+            has, (k0 * self._spring0 + k * q_ref) / np.where(has, k_total, 1.0), self._spring0
+        )
+        m.dof_damping[:] = self._damping0 + d
+
+    def command_torque(self) -> None:
+        """Plain torque control (the default): step(tau) applies tau, the full torque."""
+        if self._imp:
+            self._release_hold()
+
+    @property
+    def impedance(self) -> bool:
+        """Whether the box's joint impedance is commanded (``command_impedance``)."""
+        return self._imp
+
     # --- the cycle ---------------------------------------------------------------------------
 
     def step(self, tau: np.ndarray) -> None:
-        """One 1 ms box cycle with commanded joint torque tau [Nm] (the full torque, gravity
-        included; ignored while stopped)."""
+        """One 1 ms physics step with commanded joint torque tau [Nm]: the full torque, gravity
+        included, or with ``command_impedance`` the torque added to the box's impedance law
+        (tau_FRI); ignored while stopped."""
         tau = np.asarray(tau, dtype=float)
         if tau.shape != (N_JOINTS,):
             raise ValueError(f"Plant.step: tau shape {tau.shape}, expected ({N_JOINTS},)")
         m, d, k = self.model, self.data, self.tick
+
+        if self._imp and not self.stopped:
+            # The box's joint impedance at this step's state: tau + g_box(q) + K (q_ref - q)
+            # - D dq; the monitor below checks this total.
+            g, qpos, total = self._g_box, self._qpos, self._tau_cmd
+            gravity_at(self.box_model, self.box_data, qpos, g)
+            np.subtract(self._imp_q, qpos, out=total)
+            total *= self._imp_k
+            np.multiply(self._imp_d, self._qvel, out=self._work7)
+            total -= self._work7
+            total += g
+            total += tau
+            tau = total
 
         if not self.stopped:
             # Torque monitor on the command before clipping. One reduction on the fast path:
@@ -221,16 +300,25 @@ class Plant:
             np.multiply(self._hold_d, self._qvel, out=self._work7)
             msr -= self._work7
             msr += g
-        elif self._clip_now:
-            # Saturation: clip to +-tau_max; a non-finite command becomes 0 (only reachable with
-            # stop_on_limit=False; a stopping plant holds instead).
-            np.minimum(tau, self._tau_max, out=msr)
-            np.maximum(msr, self._tau_min, out=msr)
-            msr[~np.isfinite(msr)] = 0.0
-            self._ctrl[:] = msr
         else:
-            msr[:] = tau
+            if self._clip_now:
+                # Saturation: clip to +-tau_max; a non-finite command becomes 0 (only reachable
+                # with stop_on_limit=False; a stopping plant holds instead).
+                np.minimum(tau, self._tau_max, out=msr)
+                np.maximum(msr, self._tau_min, out=msr)
+                msr[~np.isfinite(msr)] = 0.0
+            else:
+                msr[:] = tau
             self._ctrl[:] = msr
+            if self._imp:
+                # MuJoCo applies the spring-damper as joint stiffness/damping (implicit): the
+                # actuators apply the rest of the motor torque.
+                w = self._work7
+                np.subtract(self._imp_q, self._qpos, out=w)
+                w *= self._imp_k
+                self._ctrl -= w
+                np.multiply(self._imp_d, self._qvel, out=w)
+                self._ctrl += w
         self._clip_now = False
 
         self._apply_disturbances(k)
@@ -335,9 +423,9 @@ class Plant:
         """(q [rad], dq [rad/s], tau_msr [Nm], tau_ext [Nm]), read-only copies.
 
         q, dq: current state plus the tick's Gaussian noise; tau_msr: motor torque applied in the
-        last step (clipped command or hold torque); tau_ext: disturbance torque of the last step
-        (impulses + J^T F), the ground truth external torque. Torques are zero before the first
-        step.
+        last step (clipped command, total impedance torque or hold torque); tau_ext: disturbance
+        torque of the last step (impulses + J^T F), the ground truth external torque. Torques are
+        zero before the first step.
         """
         return (
             _readonly(self._qpos + self._q_noise),

@@ -6,13 +6,15 @@ J^T F, and twin plants (a disturbance versus the same torque commanded) for its 
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import mujoco
 import numpy as np
 import pinocchio as pin
 import pytest
 
 from protocol.robot import DT, LWR4PLUS_XML, N_JOINTS, limits
-from sim_server.plant import Plant
+from sim_server.plant import Plant, gravity_at
 from sim_server.scenarios import (
     Friction,
     Impulse,
@@ -285,3 +287,96 @@ def test_viscous_friction_slows_a_coasting_joint():
         speeds.append(plant.dq[0])
     assert speeds[0] == pytest.approx(1.0, abs=1e-5)
     assert speeds[1] < 0.99
+
+
+# --- the box's joint impedance ----------------------------------------------------------------
+
+NO_NOISE = replace(FULL, noise=Noise())
+
+
+def test_zero_gain_impedance_is_box_gravity_plus_tau_at_every_step():
+    """k = D = 0: each step applies g_box(q) + tau at that step's q, exactly what a plain-torque
+    twin commanded with box_gravity(q) + tau does (friction, armature and disturbances on)."""
+    imp, twin = Plant(NO_NOISE, q0=Q0), Plant(NO_NOISE, q0=Q0)
+    imp.command_impedance(Q0, np.zeros(N_JOINTS), np.zeros(N_JOINTS))
+    tau = np.array([1.0, -2.0, 0.5, 1.0, 0.2, -0.1, 0.05])
+    for _ in range(60):
+        expected = imp.box_gravity(imp.q) + tau
+        imp.step(tau)
+        twin.step(twin.box_gravity(twin.q) + tau)
+        np.testing.assert_allclose(imp.measure()[2], expected, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(imp.q, twin.q, rtol=0, atol=1e-12)
+    assert imp.impedance and np.abs(imp.q - Q0).max() > 1e-3  # it moved
+
+
+def test_impedance_spring_carries_the_unmodelled_payload_at_rest():
+    """At rest the motor torque g_box(q) + K (q_ref - q) is the true gravity (payload included)."""
+    plant = Plant(PAYLOAD, q0=Q0)
+    k = np.array([1000.0, 1000, 1000, 1000, 500, 200, 200])
+    plant.command_impedance(Q0, k, np.array([60.0, 60, 30, 30, 3, 1, 0.14]))  # ratio ~0.7
+    for _ in range(1500):
+        plant.step(np.zeros(N_JOINTS))
+    q = plant.q
+    data = mujoco.MjData(plant.model)  # the plant's own physics, payload included
+    g_true = np.zeros(N_JOINTS)
+    gravity_at(plant.model, data, q, g_true)
+    assert np.abs(plant.dq).max() < 1e-4
+    np.testing.assert_allclose(plant.measure()[2], g_true, atol=1e-3)
+    np.testing.assert_allclose(k * (Q0 - q), g_true - plant.box_gravity(q), atol=1e-3)
+    assert 1e-3 < np.abs(q - Q0).max() < 0.02  # the spring gives under the payload
+
+
+def test_impedance_damping_is_implicit_stable_on_the_bare_wrist():
+    """A6 (joint 7) of the bare arm without armature: I = 4.7e-5 kg m^2, k = 200 Nm/rad, damping
+    ratio 0.7 (D = 0.136 Nm s/rad): DT sqrt(k / I) = 2.06, beyond an explicit step's limit of 2."""
+    plant = Plant(PlantConfig())
+    plant.reset(Q0, np.array([0, 0, 0, 0, 0, 0, 0.5]))
+    k = np.array([0, 0, 0, 0, 0, 0, 200.0])
+    damping = 2.0 * 0.7 * np.sqrt(k * 4.69429e-05)
+    plant.command_impedance(Q0, k, damping)
+    for _ in range(200):
+        plant.step(np.zeros(N_JOINTS))
+    assert abs(plant.q[6] - Q0[6]) < 1e-6 and abs(plant.dq[6]) < 1e-4
+    assert not plant.limit_exceeded
+
+
+def test_torque_monitor_checks_the_total_impedance_torque():
+    plant = Plant(PlantConfig(), q0=Q0)
+    k = np.array([0, 0, 0, 0, 0, 1000.0, 0])  # 1000 Nm/rad x 0.05 rad = 50 Nm > 38 Nm on A5
+    plant.command_impedance(Q0 + np.array([0, 0, 0, 0, 0, 0.05, 0]), k, np.zeros(N_JOINTS))
+    plant.step(np.zeros(N_JOINTS))
+    assert plant.stopped and "A5 (joint 6) torque" in (plant.violation or "")
+    assert not plant.impedance  # the hold replaced it
+
+
+def test_stop_and_command_torque_leave_the_impedance():
+    plant = Plant(NO_NOISE, q0=Q0)
+    friction = plant.model.dof_damping.copy()
+    k, damping = np.full(N_JOINTS, 100.0), np.full(N_JOINTS, 2.0)
+    plant.command_impedance(Q0, k, damping)
+    np.testing.assert_array_equal(plant.model.dof_damping, friction + damping)
+    plant.command_torque()
+    assert not plant.impedance and not plant.model.jnt_stiffness.any()
+    np.testing.assert_array_equal(plant.model.dof_damping, friction)
+    plant.command_impedance(Q0, k, damping)
+    plant.stop()
+    plant.command_impedance(Q0, k, damping)  # ignored while stopped
+    assert not plant.impedance
+    plant.resume()
+    tau = plant.box_gravity(plant.q)
+    plant.step(tau)
+    np.testing.assert_array_equal(plant.measure()[2], tau)  # plain torque again
+
+
+@pytest.mark.parametrize("field", ["q_ref", "stiffness", "damping"])
+@pytest.mark.parametrize("bad", [np.nan, -1.0, None])
+def test_command_impedance_rejects_bad_values(field, bad):
+    args = {"q_ref": Q0, "stiffness": np.zeros(N_JOINTS), "damping": np.zeros(N_JOINTS)}
+    if bad is None:
+        args[field] = np.zeros(3)
+    elif field != "q_ref" or not bad == -1.0:  # a negative angle is fine
+        args[field] = np.full(N_JOINTS, bad)
+    else:
+        return
+    with pytest.raises(ValueError, match="command_impedance"):
+        Plant(q0=Q0).command_impedance(**args)
