@@ -1,14 +1,22 @@
 """The safety chain between the controller and the wire.
 
+The chain acts in the robot's torque frame: on the torque *above* the gravity the robot side adds,
+tau_add = tau - g_robot (over FRI the box adds its own gravity model, the MSR's gravity vector;
+the simulator front-ends add none, and the loop passes the daemon's nominal gravity instead, so
+both frames agree). A fallback therefore keeps the arm's gravity support: it sets tau_add, never
+the total torque, to its safe value -D dq (damped, gravity compensated).
+
 One pure function per stage, each returning ``(tau_out, count)`` and never mutating its input:
 
-- ``finite_check``: any non-finite element → zero torque for the whole vector;
+- ``finite_check``: any non-finite element → the fallback (default zero) for the whole vector;
 - ``envelope_guard``: joint-range and speed envelope (law below);
 - ``rate_limit``: at most ``max_delta`` [Nm] change per tick and joint;
 - ``clamp``: ``|tau| <= tau_max`` elementwise.
 
-``SafetyChain`` runs them in that order (clamp last, so nothing above the torque limit can ever
-leave) with its limits taken from the robot description. Its ``apply`` is a fused loop over the
+``SafetyChain`` runs them in that order on tau_add (the clamp last, on the total torque
+g_robot + tau_add, so nothing above the torque limit can ever leave) with its limits taken from
+the robot description. The rate limit is a rate [Nm/s]: each tick may change tau_add by
+rate * dt, dt the robot time the tick spans. Its ``apply`` is a fused loop over the
 7 joints on Python floats: on 7-vectors each numpy call costs about a microsecond, the fused loop
 costs a few for the whole chain. The tests check it against the composition of the stage
 functions.
@@ -69,14 +77,27 @@ class SafetyCounters:
     envelope: int = 0
 
 
-def finite_check(tau: npt.ArrayLike, *also: npt.ArrayLike) -> tuple[np.ndarray, bool]:
-    """Zero torque if any element of ``tau`` (or of the arrays in ``also``, e.g. q and dq) is
-    non-finite. Returns (tau_out [Nm], flag: True if zeroed)."""
+def finite_check(
+    tau: npt.ArrayLike, *also: npt.ArrayLike, fallback: npt.ArrayLike | None = None
+) -> tuple[np.ndarray, bool]:
+    """``fallback`` (default zero torque) if any element of ``tau`` (or of the arrays in
+    ``also``, e.g. q and dq) is non-finite. Returns (tau_out [Nm], flag: True if replaced)."""
     tau = np.asarray(tau, dtype=np.float64)
     ok = bool(np.all(np.isfinite(tau))) and all(bool(np.all(np.isfinite(a))) for a in also)
     if ok:
         return tau.copy(), False
-    return np.zeros_like(tau), True
+    if fallback is None:
+        return np.zeros_like(tau), True
+    return np.array(fallback, dtype=np.float64), True
+
+
+def damped_fallback(dq: npt.ArrayLike, damping: npt.ArrayLike) -> np.ndarray:
+    """The fallback tau_add [Nm]: -D dq (zero where dq is not finite). dq [rad/s]; D [Nm s/rad]."""
+    dq = np.asarray(dq, dtype=np.float64)
+    with np.errstate(over="ignore", invalid="ignore"):
+        out = -np.multiply(damping, dq)
+    out[~np.isfinite(dq)] = 0.0
+    return out
 
 
 def clamp(tau: npt.ArrayLike, tau_max: npt.ArrayLike) -> tuple[np.ndarray, int]:
@@ -146,16 +167,18 @@ def _joint_param(field: str, value: npt.ArrayLike, *, positive: bool) -> np.ndar
 
 
 class SafetyChain:
-    """finite → envelope → rate → clamp, configured before the loop.
+    """finite → envelope → rate → clamp on tau_add, configured before the loop.
 
     limits: the robot's limits (``protocol.robot.limits()``); rate: torque rate limit [Nm/s];
-    dt: control period [s]; margin: envelope margin [rad]; damping: envelope damping [Nm s/rad]
+    dt: the default tick span [s] (``apply`` takes each tick's own); margin: envelope margin
+    [rad]; damping: envelope damping [Nm s/rad]
     (default ``DEFAULT_DAMPING_FRACTION * tau_max / dq_max``); speed_fraction: fraction of dq_max
     above which speed is damped [-]. Scalars apply to every joint; arrays are per joint (7,).
 
-    A non-finite q or dq zeroes the torque too (flag NONFINITE) and skips the envelope stage,
-    which cannot judge such a state. The zero torque then goes through the rate limiter, so after
-    a non-finite tick the output ramps toward zero at ``max_delta`` per tick.
+    A non-finite torque, q or dq (or gravity) replaces tau_add by the fallback -D dq (zero on
+    joints whose dq is not finite; flag NONFINITE); a non-finite state skips the envelope stage,
+    which cannot judge it, and a non-finite gravity counts as zero. The fallback then goes
+    through the rate limiter, so the output ramps toward it at ``max_delta`` per tick.
     """
 
     def __init__(
@@ -176,6 +199,8 @@ class SafetyChain:
         self.q_min = limits.q_min
         self.q_max = limits.q_max
         self.dq_max = limits.dq_max
+        self.rate = _joint_param("rate", rate, positive=True)  # [Nm/s]
+        self.dt = float(dt)
         self.max_delta = _joint_param("rate", np.multiply(rate, dt), positive=True)  # [Nm/tick]
         self.margin = _joint_param("margin", margin, positive=False)
         too_wide = 2.0 * self.margin >= self.q_max - self.q_min
@@ -197,12 +222,15 @@ class SafetyChain:
                 v.tolist(),
                 (-v).tolist(),
                 self.damping.tolist(),
-                self.max_delta.tolist(),
                 self.tau_max.tolist(),
                 (-self.tau_max).tolist(),
                 strict=True,
             )
         )
+        self._rate = self.rate.tolist()
+        self._delta_dt = self.dt
+        self._delta = self.max_delta.tolist()  # [Nm] per tick of span _delta_dt
+        self._zero7 = [0.0] * N_JOINTS
         # Where a non-finite state is replaced: mid-range, at rest (the envelope does nothing).
         self._q_rest = (0.5 * (self.q_min + self.q_max)).tolist()
         self._dq_rest = [0.0] * N_JOINTS
@@ -215,12 +243,12 @@ class SafetyChain:
 
     @property
     def tau_prev(self) -> np.ndarray:
-        """The last command [Nm] (the rate limiter's reference), a copy."""
+        """The last tau_add [Nm] (the rate limiter's reference), a copy."""
         return np.array(self._prev)
 
     def reset(self, tau_prev: npt.ArrayLike | None = None) -> None:
-        """Set the rate limiter's reference to ``tau_prev`` [Nm] (default zeros); clear the
-        counters and flags."""
+        """Set the rate limiter's reference to ``tau_prev`` [Nm], a tau_add (default zeros: the
+        robot side holds the arm with its gravity support); clear the counters and flags."""
         if tau_prev is None:
             prev = np.zeros(N_JOINTS)
         else:
@@ -237,41 +265,51 @@ class SafetyChain:
         c.nonfinite = c.clamped = c.rate_limited = c.envelope = 0
         self.last_flags = 0
 
-    def apply(self, tau: npt.ArrayLike, q: npt.ArrayLike, dq: npt.ArrayLike) -> np.ndarray:
-        """The safe command [Nm] for the controller's ``tau`` [Nm] at state q [rad], dq [rad/s].
+    def apply(
+        self, tau: npt.ArrayLike, q: npt.ArrayLike, dq: npt.ArrayLike,
+        gravity: npt.ArrayLike | None = None, dt: float | None = None,
+    ) -> np.ndarray:
+        """The safe total torque [Nm] for the controller's total ``tau`` [Nm] at state q [rad],
+        dq [rad/s]; gravity: what the robot side adds, g_robot [Nm] (None: zero); dt: the robot
+        time this tick spans [s] (None: the configured dt), for the rate limit.
 
-        Returns a read-only (7,) array owned by the chain, valid until the next call (copy it to
-        keep it; ``TorqueCommand`` does). Raises SafetyViolation on a wrongly shaped input.
+        The stages act on tau_add = tau - gravity (module docstring); the result is
+        gravity + tau_add clamped to the torque limits. Returns a read-only (7,) array owned by
+        the chain, valid until the next call (copy it to keep it; ``TorqueCommand`` does).
+        Raises SafetyViolation on a wrongly shaped input.
         """
-        # Fast path for float64 (7,) arrays; anything else goes through _as_list.
-        if type(tau) is np.ndarray and tau.dtype is _F64 and tau.shape == _SHAPE:
-            t = tau.tolist()
-        else:
-            t = _as_list("tau", tau)
-        if type(q) is np.ndarray and q.dtype is _F64 and q.shape == _SHAPE:
-            ql = q.tolist()
-        else:
-            ql = _as_list("q", q)
-        if type(dq) is np.ndarray and dq.dtype is _F64 and dq.shape == _SHAPE:
-            dql = dq.tolist()
-        else:
-            dql = _as_list("dq", dq)
+        t = _fast_list("tau", tau)
+        ql = _fast_list("q", q)
+        dql = _fast_list("dq", dq)
+        g = self._zero7 if gravity is None else _fast_list("gravity", gravity)
+        if dt is not None and dt != self._delta_dt:
+            if not (isfinite(dt) and dt > 0.0):
+                raise SafetyViolation(f"dt: must be a finite span > 0 [s], got {dt!r}")
+            self._delta_dt = dt
+            self._delta = [r * dt for r in self._rate]
         flags = 0
+        add: list[float] | None = None
         # A finite sum means every element is finite; a non-finite one may be overflow.
-        if not (isfinite(sum(t)) and isfinite(sum(ql)) and isfinite(sum(dql))):
+        if not (isfinite(sum(t)) and isfinite(sum(ql)) and isfinite(sum(dql))
+                and isfinite(sum(g))):
+            g = [x if isfinite(x) else 0.0 for x in g]
             state_ok = all(map(isfinite, ql)) and all(map(isfinite, dql))
             if not (state_ok and all(map(isfinite, t))):
-                t = [0.0] * N_JOINTS
+                add = [-d * vi if isfinite(vi) else 0.0  # the fallback tau_add = -D dq
+                       for vi, d in zip(dql, self.damping.tolist(), strict=True)]
                 flags = SafetyFlag.NONFINITE.value
                 self.counters.nonfinite += 1
                 if not state_ok:
-                    ql = self._q_rest
+                    ql = self._q_rest  # the envelope cannot judge it: at rest mid-range
                     dql = self._dq_rest
+        if add is None:
+            add = [ti - gi for ti, gi in zip(t, g, strict=False)]
         out: list[float] = []
+        prev: list[float] = []
         n_env = n_rate = n_clamp = 0
         # strict=False: all sequences have N_JOINTS elements (checked above and in __init__).
-        for x, qi, vi, p, (q_hi, q_lo, v_hi, v_lo, d, m, c_hi, c_lo) in zip(
-            t, ql, dql, self._prev, self._params, strict=False
+        for x, gi, qi, vi, p, m, (q_hi, q_lo, v_hi, v_lo, d, c_hi, c_lo) in zip(
+            add, g, ql, dql, self._prev, self._delta, self._params, strict=False
         ):
             acted = False  # envelope
             if qi >= q_hi:
@@ -295,6 +333,7 @@ class SafetyChain:
             elif x < p - m:
                 x = p - m
                 n_rate += 1
+            x += gi  # the total torque
             if x > c_hi:  # clamp
                 x = c_hi
                 n_clamp += 1
@@ -302,7 +341,8 @@ class SafetyChain:
                 x = c_lo
                 n_clamp += 1
             out.append(x)
-        self._prev = out
+            prev.append(x - gi)
+        self._prev = prev
         self._out[:] = out
         if n_env:
             flags |= SafetyFlag.ENVELOPE.value
@@ -315,6 +355,13 @@ class SafetyChain:
             self.counters.clamped += n_clamp
         self.last_flags = flags
         return self._view
+
+
+def _fast_list(name: str, x: npt.ArrayLike) -> list[float]:
+    """The 7 elements of ``x`` as Python floats (fast path for float64 (7,) arrays)."""
+    if type(x) is np.ndarray and x.dtype is _F64 and x.shape == _SHAPE:
+        return x.tolist()  # type: ignore[no-any-return]
+    return _as_list(name, x)
 
 
 def _as_list(name: str, x: npt.ArrayLike) -> list[float]:

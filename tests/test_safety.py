@@ -15,6 +15,7 @@ from daemon.safety import (
     SafetyCounters,
     SafetyFlag,
     clamp,
+    damped_fallback,
     envelope_guard,
     finite_check,
     rate_limit,
@@ -43,15 +44,20 @@ def guard(tau, q, dq, margin=0.1, damping=2.0, speed_fraction=0.9):
     )
 
 
-def composed(chain: SafetyChain, tau, q, dq, prev):
-    """The chain as the composition of the stage functions (the oracle for the fused loop)."""
-    t, zeroed = finite_check(tau, q, dq)
+def composed(chain: SafetyChain, tau, q, dq, prev, g=Z, max_delta=None):
+    """The chain as the composition of the stage functions (the oracle for the fused loop), in
+    the robot's torque frame: (total torque out, tau_add out)."""
+    g = np.where(np.isfinite(g), g, 0.0)
+    with np.errstate(invalid="ignore", over="ignore"):
+        add = np.asarray(tau, dtype=float) - g
+    t, zeroed = finite_check(add, q, dq, fallback=damped_fallback(dq, chain.damping))
     if zeroed and not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
         q, dq = MID, Z  # the chain skips the envelope on a non-finite state
     lim = (LIM.q_min, LIM.q_max, LIM.dq_max)
     t, _ = envelope_guard(t, q, dq, *lim, chain.margin, chain.damping, chain.speed_fraction)
-    t, _ = rate_limit(t, prev, chain.max_delta)
-    return clamp(t, LIM.tau_max)[0]
+    t, _ = rate_limit(t, prev, chain.max_delta if max_delta is None else max_delta)
+    out = clamp(g + t, LIM.tau_max)[0]
+    return out, out - g
 
 
 # finite_check
@@ -245,13 +251,52 @@ def test_chain_zeroes_non_finite_torque_then_ramps_down():
     assert chain.counters.nonfinite == 1
 
 
-def test_chain_zeroes_torque_on_non_finite_state():
+def test_chain_zeroes_torque_above_gravity_on_non_finite_state():
     chain = SafetyChain(LIM, rate=1e6)
     q = MID.copy()
     q[4] = np.inf
     out = chain.apply(np.full(7, 5.0), q, np.full(7, np.nan))
     np.testing.assert_array_equal(out, Z)
     assert chain.last_flags == SafetyFlag.NONFINITE
+
+
+def test_non_finite_torque_keeps_gravity_and_damps_instead_of_dropping_the_arm():
+    """The fallback is tau_add = -D dq: the total torque is the robot's gravity minus damping."""
+    chain = SafetyChain(LIM, rate=1e6)
+    g = np.array([0.0, 40.0, 1.0, -12.0, 0.5, 1.0, 0.0])
+    dq = np.array([0.1, -0.2, 0.0, 0.3, 0.0, 0.0, -0.1])
+    out = chain.apply(np.full(7, np.nan), MID, dq, g)
+    np.testing.assert_allclose(out, g - chain.damping * dq)
+    assert chain.last_flags & SafetyFlag.NONFINITE
+    np.testing.assert_allclose(chain.tau_prev, -chain.damping * dq)
+
+
+def test_envelope_removes_only_the_torque_above_gravity():
+    """Near the upper limit a torque pushing on is cut to the robot's gravity, not to zero."""
+    chain = SafetyChain(LIM, rate=1e6)
+    q = MID.copy()
+    q[1] = LIM.q_max[1] - 0.05
+    g = np.full(7, 3.0)
+    out = chain.apply(np.full(7, 10.0), q, Z, g)
+    assert out[1] == pytest.approx(3.0)
+    assert out[0] == pytest.approx(10.0)
+
+
+def test_rate_limit_is_a_rate_over_the_tick_span():
+    chain = SafetyChain(LIM, rate=1000.0)
+    g = np.full(7, 20.0)
+    out = chain.apply(np.full(7, 50.0), MID, Z, g, 5e-3)  # 5 Nm in 5 ms, above gravity
+    np.testing.assert_allclose(out, g + 5.0)
+    out = chain.apply(np.full(7, 50.0), MID, Z, g, 1e-3)
+    np.testing.assert_allclose(out, g + 6.0)
+
+
+def test_clamp_holds_on_the_total_torque():
+    chain = SafetyChain(LIM, rate=1e6)
+    g = 0.9 * LIM.tau_max
+    out = chain.apply(2.0 * LIM.tau_max, MID, Z, g)
+    np.testing.assert_array_equal(out, LIM.tau_max)
+    np.testing.assert_allclose(chain.tau_prev, LIM.tau_max - g)
 
 
 def test_chain_envelope_flag_and_counter():
@@ -346,7 +391,30 @@ def test_chain_equals_composition_of_stages(ticks):
     chain = SafetyChain(LIM, rate=50_000.0)
     prev = Z
     for tau, q, dq in ticks:
-        expected = composed(chain, tau, q, dq, prev)
+        expected, prev = composed(chain, tau, q, dq, prev)
         out = chain.apply(tau, q, dq)
         np.testing.assert_array_equal(out, expected)
-        prev = expected
+
+
+@SETTINGS
+@given(
+    st.lists(
+        st.tuples(
+            st.one_of(torque_vec, any_vec),
+            st.one_of(q_vec, any_vec),
+            st.one_of(dq_vec, any_vec),
+            torque_vec,
+            st.sampled_from([1e-3, 2e-3, 5e-3, 0.1]),
+        ),
+        min_size=1,
+        max_size=6,
+    )
+)
+def test_chain_in_the_robot_frame_equals_composition_of_stages(ticks):
+    """With the gravity the robot adds and a per-tick span: the stages act on tau - g."""
+    chain = SafetyChain(LIM, rate=20_000.0)
+    prev = Z
+    for tau, q, dq, g, dt in ticks:
+        expected, prev = composed(chain, tau, q, dq, prev, g, chain.rate * dt)
+        out = chain.apply(tau, q, dq, g, dt)
+        np.testing.assert_array_equal(out, expected)
