@@ -86,6 +86,11 @@ class VelocityEstimator:
         a = self.alpha
         return a * math.sqrt(2.0 / (2.0 - a)) / self.period_s
 
+    @property
+    def estimate(self) -> np.ndarray:
+        """The last estimate [rad/s], read-only (zero before any sample)."""
+        return self._out
+
     def set_period(self, period_s: float) -> None:
         """Change the sample period [s]; resets the estimator if it differs."""
         if period_s != self.period_s:

@@ -1,0 +1,168 @@
+"""The plausibility gate: what a robot state must satisfy before the controller sees it.
+
+A decodable state can still be absurd (a box bug, a bit flip the checksum-less UDP does not catch:
+positions of 1e30 rad are finite in float32). The controller must never run on one, and the
+session must not end blaming the controller's torque. Per joint i, a state passes when:
+
+- position: q_min - margin <= q <= q_max + margin                          [rad]
+- step: |q - q_prev| <= step_factor * dq_max * dt + step_slack, against the last state that
+  passed, dt the robot time between the two (lost cycles included)              [rad]
+- speed: |dq| <= speed_factor * dq_max (the speed estimate)                    [rad/s]
+- torque: tau_msr finite and |tau_msr| <= torque_factor * tau_max               [Nm]
+
+A state that fails is counted per reason (``counts``) and answered with a hold by the loop; the
+next state that passes is the controller's next tick (its dt spans the rejected ones).
+``max_in_row`` rejections in a row end the session; the reason names the joint, the field and
+the value (``PlausibilityGate.describe``).
+
+``positions_plausible`` is the position part alone (range and step), for an endpoint that must
+keep an absurd position out of its velocity estimator before the gate runs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from protocol.messages import JointState
+from protocol.robot import JOINT_NAMES, N_JOINTS, RobotLimits
+
+DEFAULT_MARGIN = 0.1  # beyond the joint range still believed [rad] (noise, the box's overshoot)
+DEFAULT_STEP_FACTOR = 1.5  # the step may be this many times what dq_max allows in dt [-]
+DEFAULT_STEP_SLACK = 1e-3  # [rad] added to the step bound: noise and float32 rounding
+DEFAULT_SPEED_FACTOR = 1.5  # the speed estimate may exceed dq_max by this factor [-]
+DEFAULT_TORQUE_FACTOR = 2.0  # |tau_msr| may exceed tau_max by this factor [-]
+DEFAULT_MAX_IN_ROW = 10  # rejected states in a row that end the session
+REASONS = ("position", "step", "speed", "torque")
+
+
+@dataclass(frozen=True)
+class Rejection:
+    """Why a state failed: reason (one of ``REASONS``), joint index, the value, the allowed
+    interval [lo, hi] (for the step, speed and torque checks: [0, bound])."""
+
+    reason: str
+    joint: int
+    value: float
+    lo: float
+    hi: float
+
+    def describe(self) -> str:
+        """E.g. 'A2 (joint 2) position q = 1e+30 rad outside [-2.194, 2.194] rad'."""
+        j = self.joint
+        who = f"{JOINT_NAMES[j]} (joint {j + 1})"
+        unit, field = _UNITS[self.reason]
+        if self.reason == "position":
+            return (f"{who} position {field} = {self.value:.4g} {unit} outside "
+                    f"[{self.lo:.4g}, {self.hi:.4g}] {unit}")
+        return f"{who} {self.reason} {field} = {self.value:.4g} {unit} > {self.hi:.4g} {unit}"
+
+
+_UNITS = {"position": ("rad", "q"), "step": ("rad", "|q - q_prev|"), "speed": ("rad/s", "|dq|"),
+          "torque": ("Nm", "|tau_msr|")}
+
+
+def positions_plausible(
+    q: np.ndarray, q_prev: np.ndarray | None, dt: float, lo: np.ndarray, hi: np.ndarray,
+    step_max_rate: np.ndarray, step_slack: float = DEFAULT_STEP_SLACK,
+) -> bool:
+    """Range and step check of q [rad] against q_prev [rad] (None: no step check) over dt [s]:
+    lo <= q <= hi and |q - q_prev| <= step_max_rate * dt + step_slack. False for NaN."""
+    if not (np.all(q >= lo) and np.all(q <= hi)):
+        return False
+    if q_prev is None:
+        return True
+    return bool(np.all(np.abs(q - q_prev) <= step_max_rate * dt + step_slack))
+
+
+class PlausibilityGate:
+    """The gate (module docstring) for ``limits``; factors and margin as documented there."""
+
+    def __init__(
+        self,
+        limits: RobotLimits,
+        *,
+        margin: float = DEFAULT_MARGIN,
+        step_factor: float = DEFAULT_STEP_FACTOR,
+        step_slack: float = DEFAULT_STEP_SLACK,
+        speed_factor: float = DEFAULT_SPEED_FACTOR,
+        torque_factor: float = DEFAULT_TORQUE_FACTOR,
+        max_in_row: int = DEFAULT_MAX_IN_ROW,
+    ) -> None:
+        for name, v in (("margin", margin), ("step_slack", step_slack)):
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"gate.{name}: must be finite and >= 0, got {v!r}")
+        for name, v in (("step_factor", step_factor), ("speed_factor", speed_factor),
+                        ("torque_factor", torque_factor)):
+            if not (math.isfinite(v) and v >= 1.0):
+                raise ValueError(f"gate.{name}: must be finite and >= 1, got {v!r}")
+        if isinstance(max_in_row, bool) or not isinstance(max_in_row, int) or max_in_row < 1:
+            raise ValueError(f"gate.max_in_row: must be an integer >= 1, got {max_in_row!r}")
+        self.lo = limits.q_min - margin
+        self.hi = limits.q_max + margin
+        self.step_rate = step_factor * limits.dq_max  # [rad/s]
+        self.step_slack = float(step_slack)
+        self.dq_bound = speed_factor * limits.dq_max
+        self.tau_bound = torque_factor * limits.tau_max
+        self.max_in_row = max_in_row
+        self.counts = dict.fromkeys(REASONS, 0)
+        self.in_row = 0
+        self.last: Rejection | None = None
+        self._w = np.zeros(4 * N_JOINTS)
+        self._bound = np.concatenate([self.hi, -self.lo, self.dq_bound, self.tau_bound])
+
+    @property
+    def rejected(self) -> int:
+        """States rejected in all."""
+        return sum(self.counts.values())
+
+    def check(self, state: JointState, q_prev: np.ndarray | None, dt: float) -> Rejection | None:
+        """None if ``state`` passes (resets the in-row count); else the first failure, counted.
+        q_prev: q of the last state that passed (None: no step check); dt: robot time since it [s].
+        """
+        q, dq, tau = state.q, state.dq, state.tau_msr
+        w = self._w  # fast path: one reduction over [q - hi, lo - q, |dq| - b, |tau| - b]
+        w[:7] = q
+        np.negative(q, out=w[7:14])
+        np.abs(dq, out=w[14:21])
+        np.abs(tau, out=w[21:])
+        w -= self._bound
+        ok = w.max() <= 0.0  # False for NaN
+        if ok and q_prev is not None:
+            step = np.abs(q - q_prev)
+            ok = bool(np.all(step <= self.step_rate * dt + self.step_slack))
+        if ok:
+            self.in_row = 0
+            return None
+        rej = self._why(q, dq, tau, q_prev, dt)
+        self.counts[rej.reason] += 1
+        self.in_row += 1
+        self.last = rej
+        return rej
+
+    @property
+    def exhausted(self) -> bool:
+        """Whether ``max_in_row`` states in a row failed (the session must stop)."""
+        return self.in_row >= self.max_in_row
+
+    def _why(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, q_prev: np.ndarray | None,
+             dt: float) -> Rejection:
+        """The first failing check, by joint (slow path, only on a rejection)."""
+        for j in range(N_JOINTS):
+            if not self.lo[j] <= q[j] <= self.hi[j]:
+                return Rejection("position", j, float(q[j]), float(self.lo[j]), float(self.hi[j]))
+        if q_prev is not None:
+            bound = self.step_rate * dt + self.step_slack
+            for j in range(N_JOINTS):
+                step = abs(float(q[j] - q_prev[j]))
+                if not step <= bound[j]:
+                    return Rejection("step", j, step, 0.0, float(bound[j]))
+        for j in range(N_JOINTS):
+            if not abs(dq[j]) <= self.dq_bound[j]:
+                return Rejection("speed", j, float(abs(dq[j])), 0.0, float(self.dq_bound[j]))
+        for j in range(N_JOINTS):
+            if not abs(tau[j]) <= self.tau_bound[j]:
+                return Rejection("torque", j, float(abs(tau[j])), 0.0, float(self.tau_bound[j]))
+        raise AssertionError("gate: a state failed but no check names why")  # pragma: no cover
