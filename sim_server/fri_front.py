@@ -21,14 +21,23 @@ State machine (start in MON; the box runs a KRL loop "wait for PERFECT, friStart
   ``perfect_cycles`` consecutive cycles with quality PERFECT and an answer whose jntPos mirrors
   cmdJntPos + cmdJntPosFriOffset, the next MSR reports CMD (the answer's cmdFlags are frozen).
   A latched error (below) or a limit violation keeps the box in MON.
-- CMD: joint impedance; with the torque flags: applied torque = gravity (as sent in the MSR) +
-  addJntTrq + K (jntPos - msrJntPos) - D dq, D = 2 jntDamping sqrt(K diag(M)) (zero for pure
-  torque control, K = D = 0). Falls back to MON (plant holds) when: ``hold_after`` consecutive
-  cycles had no answer in time ("commands lost"; the ones before repeat the last addJntTrq), the
-  quality drops to UNACCEPTABLE (commanding is allowed from BAD up), jntPos differs from the
-  mirror by more than ``mirror_tol`` (latched error ``ERR_INTERPOLATION``), cmdFlags change
-  (latched ``ERR_FLAGS``), or the plant hits a limit (latched ``ERR_LIMIT``). The MSR ``error``
-  field carries the latched code.
+- CMD: the joint impedance law, run by the plant at every 1 ms physics step (a real box's joint
+  controller runs much faster than the FRI cycle; ``Plant.command_impedance``):
+  tau = k (jntPos - q) - D dq + addJntTrq + g_box(q), with the step's own q, dq; g_box the box's
+  gravity model (no payload), re-evaluated per step; k = jntStiffness [Nm/rad], D = 2 jntDamping
+  sqrt(k M_ii) with M the box's mass matrix as sent in the MSR; jntPos, k, D and addJntTrq are
+  held over the cycle. Pure torque control is k = D = 0: tau = g_box(q) + addJntTrq. A hold is
+  k > 0, jntPos the hold pose, jntDamping e.g. 0.7. msrJntTrq reports the applied motor torque.
+  Falls back to MON (plant holds) when: ``hold_after`` consecutive cycles had no answer in time
+  ("commands lost"; the ones before repeat the last command), the quality drops to UNACCEPTABLE
+  (commanding is allowed from BAD up), the interpolator rejects jntPos (latched error
+  ``ERR_INTERPOLATION``: a joint with jntStiffness 0 must mirror, |jntPos - (cmdJntPos +
+  offset)| <= ``mirror_tol``; a joint with jntStiffness > 0 may hold any jntPos inside its
+  range whose step from the previous answer's jntPos is at most dq_max * cycle * n +
+  ``mirror_tol``, n the cycles since that answer), jntStiffness or jntDamping is out of range
+  (latched ``ERR_IMPEDANCE``: both finite and >= 0, jntDamping <= 1), cmdFlags change (latched
+  ``ERR_FLAGS``), or the plant hits a limit (latched ``ERR_LIMIT``). The MSR ``error`` field
+  carries the latched code.
 
 In lockstep a cycle waits for its answer (re-sent unchanged every 20 ms), so there are no misses
 and the quality is PERFECT once answers flow: a lockstep run enters CMD after ``perfect_cycles``
@@ -48,7 +57,7 @@ import numpy as np
 
 from protocol import fri
 from protocol.messages import Quality, SessionState
-from protocol.robot import DT, FLANGE_BODY, N_JOINTS
+from protocol.robot import DT, FLANGE_BODY, JOINT_NAMES, N_JOINTS, limits
 from sim_server.plant import Plant, gravity_at
 from sim_server.server import LinkQuality
 
@@ -60,6 +69,7 @@ ERR_NONE = 0
 ERR_INTERPOLATION = 1  # jntPos did not mirror cmdJntPos + offset
 ERR_FLAGS = 2  # cmdFlags changed while in CMD
 ERR_LIMIT = 3  # torque, speed or range limit
+ERR_IMPEDANCE = 4  # jntStiffness or jntDamping out of range (not finite, < 0, damping > 1)
 _ID_FRAME = np.array([1.0, 0, 0, 0, 0, 1.0, 0, 0, 0, 0, 1.0, 0])
 _MSR_DEFAULTS: dict[str, Any] = dict(vars(fri.FriMsr()))
 _STATE_OF = {SessionState.MON: fri.FRI_STATE_MON, SessionState.CMD: fri.FRI_STATE_CMD}
@@ -76,8 +86,7 @@ class FriFrontend:
     """The FRI box (module docstring). remote: (ip, port) the MSRs go to and the only accepted
     source; bind_port: local UDP port on 127.0.0.1 (0: ephemeral); hold_after: consecutive
     missing cycles before falling back (>= 1); perfect_cycles: PERFECT cycles before CMD;
-    mirror_tol [rad]; cycle_s: box cycle [s] (a multiple of
-    the 1 ms physics step)."""
+    mirror_tol [rad]; cycle_s: box cycle [s] (a multiple of the 1 ms physics step)."""
 
     name = "fri"
 
@@ -102,6 +111,9 @@ class FriFrontend:
         self.perfect_cycles = perfect_cycles
         self.mirror_tol = mirror_tol
         self.cycle_s = cycle_s
+        lim = limits()
+        self._q_min, self._q_max = lim.q_min, lim.q_max
+        self._dq_max_cycle = lim.dq_max * cycle_s  # the interpolator's largest step per cycle
         self.state = SessionState.MON
         self.reason: str | None = None
         self.error = ERR_NONE
@@ -135,6 +147,8 @@ class FriFrontend:
         self._recv_ns = 0
         # Session.
         self._refl = 0
+        self._last_pos: np.ndarray | None = None  # jntPos of the last answer [rad]
+        self._since = 0  # cycles since that answer
         self._missing = 0
         self._last_add = self._zero
         self._flags: int | None = None
@@ -278,14 +292,63 @@ class FriFrontend:
         np.abs(w, out=w)
         return bool(w.max() <= self.mirror_tol)  # False for NaN (max propagates it)
 
-    def _torque(self, cmd: fri.FriCmd) -> np.ndarray:
-        """The commanded part of the joint-impedance torque (without the gravity model) [Nm]."""
-        tau = cmd.add_jnt_trq if cmd.cmd_flags & fri.FRI_CMD_JNTTRQ else self._zero
+    def _interpolation_error(self, cmd: fri.FriCmd) -> str | None:
+        """Why the interpolator rejects the answer's jntPos in CMD (module docstring), or None.
+        A joint with jntStiffness 0 mirrors; one with stiffness > 0 stays in range and steps at
+        most dq_max per cycle since the previous answer."""
+        stiff = cmd.jnt_stiffness > 0.0
+        if not stiff.any():
+            return None if self._mirrors(cmd) else self._why_not_mirror(cmd, ~stiff)
+        pos = cmd.jnt_pos
+        bad = ~stiff & ~(np.abs(pos - self._cmd_pos) <= self.mirror_tol)
+        if bad.any():
+            return self._why_not_mirror(cmd, bad)
+        out = stiff & ~((pos >= self._q_min) & (pos <= self._q_max))
+        if out.any():
+            j = int(np.argmax(out))
+            return (f"interpolation error: {JOINT_NAMES[j]} (joint {j + 1}) jntPos = "
+                    f"{pos[j]:.4g} rad outside [{self._q_min[j]:.4g}, {self._q_max[j]:.4g}] rad")
+        prev = self._cmd_pos if self._last_pos is None else self._last_pos
+        step = np.abs(pos - prev)
+        allowed = self._dq_max_cycle * (self._since + 1) + self.mirror_tol
+        jump = stiff & ~(step <= allowed)
+        if jump.any():
+            j = int(np.argmax(jump))
+            return (f"interpolation error: {JOINT_NAMES[j]} (joint {j + 1}) jntPos jumps "
+                    f"{step[j]:.4g} rad > {allowed[j]:.4g} rad in one step")
+        return None
+
+    def _why_not_mirror(self, cmd: fri.FriCmd, bad: np.ndarray) -> str:
+        off = np.abs(cmd.jnt_pos - self._cmd_pos)
+        j = int(np.argmax(bad & ~(off <= self.mirror_tol)))
+        return (f"interpolation error: jntPos does not mirror: {JOINT_NAMES[j]} (joint {j + 1}) "
+                f"{off[j]:.4g} rad off cmdJntPos with jntStiffness 0")
+
+    @staticmethod
+    def _impedance_error(cmd: fri.FriCmd) -> str | None:
+        """Why jntStiffness / jntDamping are refused (not finite, < 0, damping > 1), or None."""
+        k, d = cmd.jnt_stiffness, cmd.jnt_damping
+        if not (np.isfinite(k).all() and k.min() >= 0.0):
+            return f"impedance error: jntStiffness must be finite and >= 0, got {k.tolist()}"
+        if not (np.isfinite(d).all() and d.min() >= 0.0 and d.max() <= 1.0):
+            return f"impedance error: jntDamping must be in [0, 1], got {d.tolist()}"
+        return None
+
+    def _command(self, cmd: fri.FriCmd) -> np.ndarray:
+        """Hand the answer's joint impedance to the plant for this cycle's physics steps; the
+        added torque tau_FRI (zero without the JNTTRQ flag) [Nm]."""
         k = cmd.jnt_stiffness
-        if k.any() or cmd.jnt_damping.any():  # NaN counts as nonzero, as in k != 0
-            d = 2.0 * cmd.jnt_damping * np.sqrt(np.maximum(k, 0.0) * self._m_diag)
-            tau = tau + k * (cmd.jnt_pos - self._cmd_pos) - d * self._dq
-        return tau
+        damping = 2.0 * cmd.jnt_damping * np.sqrt(k * self._m_diag)  # D = 2 d sqrt(k M_ii)
+        self.plant.command_impedance(cmd.jnt_pos, k, damping)
+        return cmd.add_jnt_trq if cmd.cmd_flags & fri.FRI_CMD_JNTTRQ else self._zero
+
+    def _remember(self, cmd: fri.FriCmd | None) -> None:
+        """Keep the answer's jntPos for the interpolator's step check."""
+        if cmd is None:
+            self._since += 1
+        else:
+            self._last_pos = cmd.jnt_pos
+            self._since = 0
 
     def _fall_back(self, reason: str, error: int = ERR_NONE) -> None:
         self.state = SessionState.MON
@@ -307,22 +370,26 @@ class FriFrontend:
                 if self._missing >= self.hold_after:
                     reason = "commands lost"
                 else:
-                    add = self._last_add  # the last command once more
+                    add = self._last_add  # the last command once more (the plant keeps its law)
             else:
                 self._missing = 0
-                if not self._mirrors(cmd):
-                    self._counts["mismatch"] += 1
-                    reason, error = "interpolation error: jntPos does not mirror", ERR_INTERPOLATION
-                elif cmd.cmd_flags != self._flags:
+                if cmd.cmd_flags != self._flags:
                     reason, error = "cmdFlags changed in CMD", ERR_FLAGS
-                else:
-                    add = self._torque(cmd)
+                elif (why := self._impedance_error(cmd)) is not None:
+                    reason, error = why, ERR_IMPEDANCE
+                elif (why := self._interpolation_error(cmd)) is not None:
+                    self._counts["mismatch"] += 1
+                    reason, error = why, ERR_INTERPOLATION
             if reason is None and quality < Quality.BAD:  # commanding is allowed from BAD up
                 reason = f"quality {quality.name}"
+            if reason is None and cmd is not None:
+                add = self._command(cmd)
             if reason is None and add is not None:
+                self._remember(cmd)
                 self._last_add = add
-                return self._g + add
+                return add
             self._fall_back(reason or "fallback", error)
+        self._remember(cmd)
         # MON: the commanded torque is ignored.
         mirrored = cmd is not None and self._mirrors(cmd)
         if cmd is not None and not mirrored:
