@@ -10,8 +10,9 @@ MSR contents: msrJntPos = q + noise; cmdJntPos = msrJntPos (offset 0) while torq
 msrCartPos = cmdCartPos = the flange frame (3x4, base frame); msrJntTrq = the torque applied in
 the last step; estExtJntTrq = the plant's disturbance torque; jacobian (6x7 at the flange origin,
 base frame, rows X Y Z RZ RY RX), massMatrix (7x7) and gravity (7) from the box's own nominal
-model (no payload) at msrJntPos; timestamp = box cycles * cycle [s]; desired sample times = the
-cycle (0.001 s unless ``--cycle-ms``);
+model (no payload) at msrJntPos; timestamp = timestamp_start + box cycles * cycle [s], sent as
+float32 like every float (``--timestamp-start S`` emulates a box up for S seconds: at 1e5 s the
+float32 steps by 7.8 ms); desired sample times = the cycle (0.001 s unless ``--cycle-ms``);
 power 0x7F; control JNT_IMP (3); statistics from ``server.LinkQuality``. No joint velocity.
 
 State machine (start in MON; the box runs a KRL loop "wait for PERFECT, friStart"):
@@ -86,7 +87,8 @@ class FriFrontend:
     """The FRI box (module docstring). remote: (ip, port) the MSRs go to and the only accepted
     source; bind_port: local UDP port on 127.0.0.1 (0: ephemeral); hold_after: consecutive
     missing cycles before falling back (>= 1); perfect_cycles: PERFECT cycles before CMD;
-    mirror_tol [rad]; cycle_s: box cycle [s] (a multiple of the 1 ms physics step)."""
+    mirror_tol [rad]; cycle_s: box cycle [s] (a multiple of the 1 ms physics step);
+    timestamp_start: the MSR timestamp of the first cycle [s] (finite, >= 0)."""
 
     name = "fri"
 
@@ -101,9 +103,12 @@ class FriFrontend:
         perfect_cycles: int = PERFECT_CYCLES,
         mirror_tol: float = MIRROR_TOL,
         cycle_s: float = DT,
+        timestamp_start: float = 0.0,
     ) -> None:
         if hold_after < 1 or perfect_cycles < 1:
             raise ValueError("hold_after and perfect_cycles must be >= 1")
+        if not (np.isfinite(timestamp_start) and timestamp_start >= 0.0):
+            raise ValueError(f"timestamp_start must be finite and >= 0 [s], got {timestamp_start}")
         self.plant = plant
         self.link = link
         self.remote = remote
@@ -111,6 +116,7 @@ class FriFrontend:
         self.perfect_cycles = perfect_cycles
         self.mirror_tol = mirror_tol
         self.cycle_s = cycle_s
+        self.timestamp_start = float(timestamp_start)
         lim = limits()
         self._q_min, self._q_max = lim.q_min, lim.q_max
         self._dq_max_cycle = lim.dq_max * cycle_s  # the interpolator's largest step per cycle
@@ -200,7 +206,7 @@ class FriFrontend:
         msr.__dict__.update(
             send_seq=self._msr_seq,
             refl_seq=self._refl,
-            timestamp=self._n_msr * self.cycle_s,
+            timestamp=self.timestamp_start + self._n_msr * self.cycle_s,
             state=_STATE_OF[self.state],
             quality=int(link.quality),
             desired_msr_sample_time=self.cycle_s,

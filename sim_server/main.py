@@ -3,7 +3,7 @@
     eava sim --scenario EXP|FILE [--frontend zenoh|fri] [--listen ENDPOINT]
              [--remote HOST:PORT] [--bind PORT] [--lockstep] [--ideal] [--seed N]
              [--duration S] [--robot ID] [--trace FILE] [--stats FILE] [--hold-after N]
-             [--perfect-cycles N] [--cycle-ms N] [--seq-start N]
+             [--perfect-cycles N] [--cycle-ms N] [--seq-start N] [--timestamp-start S]
 
 Also ``python -m sim_server.main ...``. When serving, one line ``eava sim: ready {json}`` goes
 to stderr (front-end, mode, listen endpoint, FRI bind address and remote). At exit (duration
@@ -74,6 +74,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "N 1-ms physics steps")
     p.add_argument("--seq-start", type=int, default=0, metavar="N",
                    help="first sequence number (fri: 0..65535, wraps at 16 bits)")
+    p.add_argument("--timestamp-start", type=float, default=0.0, metavar="S",
+                   help="fri: MSR timestamp of the first cycle [s] (default 0); the timestamp is "
+                        "S + cycles * cycle as float32, a box up for S seconds")
 
 
 def _remote(text: str | None) -> tuple[str, int]:
@@ -116,6 +119,9 @@ def _check(args: argparse.Namespace) -> tuple[str, int] | None:
         raise OptionError(f"--cycle-ms: must be in 1..100 [ms], got {args.cycle_ms}")
     if args.seed < 0:
         raise OptionError(f"--seed: must be >= 0, got {args.seed}")
+    if not (np.isfinite(args.timestamp_start) and args.timestamp_start >= 0):
+        raise OptionError(f"--timestamp-start: must be a finite number >= 0 [s], "
+                          f"got {args.timestamp_start}")
     if not 0 <= args.bind < 65536:
         raise OptionError(f"--bind: must be a port in 0..65535, got {args.bind}")
     limit = 0xFFFF if args.frontend == "fri" else (1 << 62)
@@ -131,7 +137,8 @@ def _check(args: argparse.Namespace) -> tuple[str, int] | None:
         raise OptionError("--listen: 'none' only with --frontend fri")
     if args.frontend != "fri":
         for opt, given in (("--remote", args.remote is not None), ("--bind", args.bind != 0),
-                           ("--perfect-cycles", args.perfect_cycles != PERFECT_CYCLES)):
+                           ("--perfect-cycles", args.perfect_cycles != PERFECT_CYCLES),
+                           ("--timestamp-start", args.timestamp_start != 0.0)):
             if given:
                 raise OptionError(f"{opt}: only with --frontend fri")
         return None
@@ -184,7 +191,8 @@ def main(args: argparse.Namespace) -> int:
                 frontend = FriFrontend(plant, link, remote=remote, bind_port=args.bind,
                                        hold_after=args.hold_after,
                                        perfect_cycles=args.perfect_cycles,
-                                       cycle_s=args.cycle_ms * DT)
+                                       cycle_s=args.cycle_ms * DT,
+                                       timestamp_start=args.timestamp_start)
             except OSError as e:
                 print(f"{PROG}: --bind: cannot bind 127.0.0.1:{args.bind} ({e})", file=sys.stderr)
                 return 2

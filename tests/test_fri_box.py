@@ -503,3 +503,26 @@ def test_bad_stiffness_or_damping_is_a_latched_impedance_error(k: float, d: floa
     assert box.state == SessionState.MON and box.error == ERR_IMPEDANCE
     assert box.reason.startswith(f"impedance error: {what}")
 
+
+def test_timestamp_start_1e5_gives_float32_timestamps(client: socket.socket,
+                                                      scenario: Path) -> None:
+    """A box up for 1e5 s: timestamp = float32(1e5 + n cycle), which steps by 7.8125 ms."""
+    box = Box(client, scenario, "--lockstep", "--perfect-cycles", "5", "--duration", "0.03",
+              "--timestamp-start", "100000", "--listen", "none")
+    msrs: list[Msr] = []
+    try:
+        deadline = time.monotonic() + 30
+        while (got := _recv_msr(client, box, deadline)) is not None:
+            data, addr = got
+            msr = Msr.parse(data)
+            if not msrs or msr.send_seq != msrs[-1].send_seq:
+                msrs.append(msr)
+            client.sendto(cmd_datagram(len(msrs), msr), addr)
+        box.summary()
+    finally:
+        box.kill()
+    ts = np.array([m.timestamp for m in msrs])
+    assert len(ts) == 5 + 30
+    expected = np.float32(1e5 + np.arange(len(ts)) * 0.001)
+    np.testing.assert_array_equal(ts.astype(np.float32), expected)
+    assert set(np.diff(ts)) == {0.0, 0.0078125}

@@ -159,6 +159,20 @@ def test_bad_option_exits_2_naming_it(scenario: Path) -> None:
     assert "--hold-after" in r.stderr
 
 
+@pytest.mark.parametrize("args", [
+    ("--frontend", "fri", "--timestamp-start", "nan"),
+    ("--frontend", "fri", "--timestamp-start", "-1"),
+    ("--timestamp-start", "5"),  # fri only
+])
+def test_bad_timestamp_start_exits_2_naming_it(scenario: Path, args: tuple[str, ...]) -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "sim_server.main", "--scenario", str(scenario), *args],
+        cwd=ROOT, capture_output=True, text=True, timeout=60,
+    )
+    assert r.returncode == 2
+    assert "--timestamp-start" in r.stderr
+
+
 def test_lockstep_one_tick_per_command_bad_input_dropped_hold_holds(scenario: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     server = Server("--scenario", str(scenario), "--lockstep", "--listen", endpoint,
