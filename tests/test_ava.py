@@ -143,3 +143,51 @@ def test_advance_takes_the_exact_step_of_eq_12(with_reference: bool) -> None:
     np.testing.assert_allclose(b.sigma, expected, rtol=1e-14)
     if with_reference:
         assert np.any(b.sigma > 0.01) and np.any(b.sigma == 0.009)  # grown, and floored
+
+
+def test_psi_star_one_step_of_2dt_equals_two_of_dt() -> None:
+    """(18) with psi held: beta(2 dt) = beta(dt)^2, so the step is exact for any dt."""
+    one, two = _blending(), _blending()
+    for b in (one, two):
+        b.psi_star = 0.1
+    one.advance(0.7, dt=4e-3)
+    two.advance(0.7, dt=2e-3)
+    two.advance(0.7)  # None keeps the last dt
+    assert one.psi_star == pytest.approx(two.psi_star, rel=1e-14)
+    assert one.psi_star == pytest.approx(0.7 + (0.1 - 0.7) * np.exp(-4e-3 * 3.14), rel=1e-14)
+    assert one.beta == pytest.approx(np.exp(-4e-3 * 3.14), rel=1e-15)
+
+
+@pytest.mark.parametrize("with_reference", [True, False])
+def test_sigma_step_follows_the_tick_dt(with_reference: bool) -> None:
+    """(12) with E held: sigma exp(dt r) for the dt of the tick; one step of 2 dt equals two of
+    dt (advance alone holds E)."""
+    b = _blending(sigma0=0.01, dt=1e-3)
+    q = np.linspace(0.0, 0.3, N)
+    if with_reference:
+        b.reference(q, np.ones(N), np.zeros(N), np.zeros(N), psi=0.02, dt=7e-3)
+    E, sigma = b.E.copy(), b.sigma.copy()
+    b.advance(0.02, dt=7e-3)
+    r = 5.0 - E * TUNED.k_sigma_high
+    np.testing.assert_allclose(b.sigma, sigma * np.exp(7e-3 * r), rtol=1e-14)
+    held = _blending(sigma0=0.01, dt=1e-3)
+    held.E = E
+    held.sigma = sigma.copy()
+    held.advance(0.02, dt=3.5e-3)
+    held.advance(0.02, dt=3.5e-3)
+    np.testing.assert_allclose(held.sigma, b.sigma, rtol=1e-14)
+
+
+def test_advance_with_another_dt_than_reference_takes_its_own_step() -> None:
+    b = _blending(sigma0=0.01)
+    q = np.linspace(0.0, 0.3, N)
+    b.reference(q, np.ones(N), np.zeros(N), np.zeros(N), psi=0.0, dt=1e-3)
+    E, sigma = b.E.copy(), b.sigma.copy()
+    b.advance(0.0, dt=5e-3)
+    np.testing.assert_allclose(b.sigma, sigma * np.exp(5e-3 * (5.0 - E * TUNED.k_sigma_high)),
+                               rtol=1e-14)
+
+
+def test_bad_dt_is_refused() -> None:
+    with pytest.raises(ValueError, match="dt"):
+        _blending().set_dt(0.0)

@@ -149,3 +149,52 @@ def test_arrays_handed_out_are_not_mutated_by_later_ticks(kind: str) -> None:
     for arrays, copies in held:
         for a, b in zip(arrays, copies, strict=True):
             np.testing.assert_array_equal(a, b)
+
+
+def _run(c: AdaptiveController, n: int, dt: float | None, k0: int = 0) -> list[np.ndarray]:
+    """n ticks on a synthetic smooth motion; t advances by dt (1 ms if None)."""
+    out = []
+    for k in range(k0, k0 + n):
+        t = k * (dt or 1e-3)
+        out.append(c.step(t, Q0 + 0.2 * np.sin(t + np.arange(7)), 0.2 * np.cos(t + np.arange(7)),
+                          dt=dt))
+    return out
+
+
+@pytest.mark.parametrize("kind", ["ca", "ca-eava"])
+def test_default_dt_is_the_configured_period(kind: str) -> None:
+    a, b = _ctrl(kind), _ctrl(kind)
+    for ta, tb in zip(_run(a, 50, None), _run(b, 50, b.cfg.dt), strict=True):
+        np.testing.assert_array_equal(ta, tb)
+    np.testing.assert_array_equal(a.pi_hat, b.pi_hat)
+
+
+@pytest.mark.parametrize("kind", ["ca", "ava", "ca-eava"])
+def test_every_discrete_part_takes_the_dt_of_the_tick(kind: str) -> None:
+    c = _ctrl(kind)
+    _run(c, 3, 5e-3)
+    assert c.filtered.dt == c.blending.dt == 5e-3
+    assert c.adaptation.dt == (5e-3 if c.adaptation.active else c.cfg.dt)  # AVA: never steps
+    assert c.filtered.alpha == pytest.approx(np.exp(-5e-3 / c.cfg.T_filter), rel=1e-15)
+    assert c.blending.beta == pytest.approx(np.exp(-5e-3 / c.cfg.T_psi), rel=1e-15)
+    _run(c, 1, None, k0=3)  # None: back to cfg.dt
+    assert c.filtered.dt == c.blending.dt == c.adaptation.dt == c.cfg.dt
+
+
+def test_restart_filters_forgets_the_history() -> None:
+    """W = 0, y = 0, the next tick only records (q, dq) (y~ = 0, nothing from the gap); the
+    estimate and the blending states stay."""
+    c = _ctrl("ca-eava")
+    _run(c, 30, 1e-3)
+    assert np.abs(c.filtered.W).max() > 0 and np.abs(c.filtered.y).max() > 0
+    pi_hat, sigma, psi_star = c.pi_hat.copy(), c.blending.sigma.copy(), c.blending.psi_star
+    c.restart_filters()
+    assert not c.filtered.W.any() and not c.filtered.y.any()
+    np.testing.assert_array_equal(c.pi_hat, pi_hat)
+    np.testing.assert_array_equal(c.blending.sigma, sigma)
+    assert c.blending.psi_star == psi_star
+    _run(c, 1, 1e-3, k0=500)  # after a gap of 470 ms
+    assert not c.filtered.W.any() and not c.filtered.y.any()
+    assert not c.diag.y_tilde.any() and c.diag.psi == 0.0
+    _run(c, 1, 1e-3, k0=501)
+    assert np.abs(c.filtered.W).max() > 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -141,3 +142,54 @@ def test_one_adapted_link_steps_like_the_batched_form(nominal, rng) -> None:
         np.testing.assert_allclose(single.pi_hat, batched.pi_hat, rtol=1e-13, atol=1e-15)
         np.testing.assert_allclose(single.pseudo_inertias()[0], batched.pseudo_inertias()[6],
                                    rtol=1e-13, atol=1e-15)
+
+
+def _sqrtm(p: np.ndarray) -> np.ndarray:
+    w, v = np.linalg.eigh(p)
+    return (v * np.sqrt(w)[..., None, :]) @ np.swapaxes(v, -1, -2)
+
+
+@pytest.mark.parametrize("links", [[6], [0, 3, 6]])
+def test_step_takes_the_dt_of_the_tick(nominal, rng, links) -> None:
+    """Pi <- Pi^1/2 exp(-gamma dt Pi^1/2 L Pi^1/2) Pi^1/2 for the dt given to step (closed form
+    by eigendecomposition); None keeps the last dt."""
+    mask = np.zeros(7, dtype=bool)
+    mask[links] = True
+    gamma = 0.3
+    na = NaturalAdaptation(nominal.pi_nominal, mask, gamma, 1e-3)
+    for dt in (5e-3, None, 2e-3):
+        l = rng.normal(size=70) * 50.0
+        P = na.pseudo_inertias()
+        S = _sqrtm(P)
+        L = l_to_L(l.reshape(7, 10)[links])
+        expected = S @ _expm_oracle(-gamma * (dt or 5e-3) * S @ L @ S) @ S
+        na.step(l, dt)
+        np.testing.assert_allclose(na.pseudo_inertias(), expected, rtol=1e-10, atol=1e-14)
+    assert na.dt == 2e-3
+
+
+def test_two_half_steps_agree_with_one_step_to_second_order(nominal, rng) -> None:
+    """With l held, one step of dt and two of dt/2 differ by O(dt^2) (the step is first-order
+    exact), and both approach the exact solution (Pi0^-1 + gamma t L)^-1 of eq. 6."""
+    mask = np.zeros(7, dtype=bool)
+    mask[6] = True
+    l = rng.normal(size=70) * 50.0
+    gamma, dt = 0.3, 4e-3
+    P0 = pseudo_inertia(nominal.pi_nominal.reshape(7, 10)[6])
+    L = l_to_L(l.reshape(7, 10)[6])
+    exact = np.linalg.inv(np.linalg.inv(P0) + gamma * dt * L)
+    one = NaturalAdaptation(nominal.pi_nominal, mask, gamma, 1e-3)
+    two = NaturalAdaptation(nominal.pi_nominal, mask, gamma, 1e-3)
+    one.step(l.copy(), dt)
+    two.step(l.copy(), dt / 2)
+    two.step(l.copy())
+    change = np.abs(exact - P0).max()
+    err_one = np.abs(one.pseudo_inertias()[0] - exact).max()
+    err_two = np.abs(two.pseudo_inertias()[0] - exact).max()
+    assert err_one < 1e-2 * change and err_two < 0.6 * err_one  # first order: halves the error
+
+
+def test_bad_dt_is_refused(nominal) -> None:
+    na = NaturalAdaptation(nominal.pi_nominal, np.ones(7, dtype=bool), 0.3, 1e-3)
+    with pytest.raises(ValueError, match="dt"):
+        na.set_dt(-1.0)

@@ -45,9 +45,10 @@ class Blending:
     """The state of AVA/eAVA: sigma (eq. 12) and psi* (eq. 18), and the blended reference.
 
     sigma_bar, K (local gain), K_sl, K_sh (K_sigma^l, K_sigma^h), a: (7,) arrays; T_psi [s];
-    sigma0 > 0 (sigma = 0 is an equilibrium of eq. 12); sigma_floor >= 0 keeps sigma from decaying
-    below it (0 = eq. 12 as printed; > 0 departs from it so sigma can regrow in finite time);
-    constant: True gives constant-gain CA (E* = 1, sigma frozen).
+    dt: step [s] (changed by ``set_dt`` or per call); sigma0 > 0 (sigma = 0 is an equilibrium of
+    eq. 12); sigma_floor >= 0 keeps sigma from decaying below it (0 = eq. 12 as printed; > 0
+    departs from it so sigma can regrow in finite time); constant: True gives constant-gain CA
+    (E* = 1, sigma frozen).
     """
 
     def __init__(
@@ -71,8 +72,6 @@ class Blending:
         self.a = np.asarray(a, dtype=float)
         self.v_g = v_g
         self.T_psi = float(T_psi)
-        self.dt = float(dt)
-        self.beta = math.exp(-dt / T_psi)
         self.sigma0 = float(sigma0)
         self.sigma_floor = float(sigma_floor)
         self.constant = constant
@@ -88,8 +87,7 @@ class Blending:
             self.sb2.tolist(), self.K.tolist(), self.K_sl.tolist(), self.K_sh.tolist(),
             self.a.tolist(), kg.tolist(), (self.K - kg).tolist(), tb, kgb, strict=True,
         ))
-        self._dt_ksl = self.dt * self.K_sl
-        self._dt_ksh = self.dt * self.K_sh
+        self.set_dt(dt)
         n = self.K.shape[0]
         self._n = n
         self.sigma = np.full(n, self.sigma0)
@@ -97,6 +95,19 @@ class Blending:
         self.E = np.ones(n)
         self.E_star = np.ones(n)
         self._sigma_next: np.ndarray | None = None
+
+    def set_dt(self, dt: float) -> None:
+        """The step [s] of ``reference``/``advance`` from now on, and its constants (computed
+        once per distinct dt; the same dt again costs one comparison)."""
+        dt = float(dt)
+        if not dt > 0:
+            raise ValueError(f"Blending: dt must be > 0, got {dt}")
+        self.dt = dt
+        self.beta = math.exp(-dt / self.T_psi)  # (18) over one step, psi held
+        self._one_minus_beta = 1.0 - self.beta
+        self._dt_ksl = dt * self.K_sl
+        self._dt_ksh = dt * self.K_sh
+        self._sigma_next = None  # taken for another step
 
     def reset(self) -> None:
         """Back to sigma(0) = sigma0, psi*(0) = 0 (fresh arrays: earlier ones may be held)."""
@@ -114,15 +125,18 @@ class Blending:
         dq_d: np.ndarray,
         ddq_d: np.ndarray,
         psi: float,
+        dt: float | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """dq_r (8) and ddq_r (14) at the current sigma, psi*; sets E, E_star (fresh arrays).
-        psi: eq. 19 now.
+        psi: eq. 19 now; dt: the step [s] ``advance`` takes next (None: the last one).
 
         Per joint on Python floats: for 7-vectors one loop is several times cheaper than the
         ~40 numpy calls the vectorized form needs (tests check it against the closed forms).
         The same loop takes the step of eq. 12 that ``advance`` applies (E is known here); all
         outputs leave in one array.
         """
+        if dt is not None and dt != self.dt:
+            self.set_dt(dt)
         if self.constant:
             return dq_d - self.K * q_tilde, ddq_d - self.K * dq_tilde
         psi_star = self.psi_star
@@ -162,9 +176,12 @@ class Blending:
         self.E, self.E_star, self._sigma_next = out[0], out[1], out[4]
         return out[2], out[3]
 
-    def advance(self, psi: float) -> None:
-        """Integrate sigma (12) and psi* (18) over one step, exactly for E, psi held constant.
-        sigma is replaced by a fresh array (earlier ones may be held)."""
+    def advance(self, psi: float, dt: float | None = None) -> None:
+        """Integrate sigma (12) and psi* (18) over one step of dt [s] (None: the last one),
+        exactly for E, psi held constant. sigma is replaced by a fresh array (earlier ones may
+        be held)."""
+        if dt is not None and dt != self.dt:
+            self.set_dt(dt)
         if self.constant:
             return
         if self._sigma_next is not None:  # taken by reference() from the same E
@@ -175,4 +192,4 @@ class Blending:
             if self.sigma_floor > 0.0:
                 np.maximum(sigma, self.sigma_floor, out=sigma)
             self.sigma = sigma
-        self.psi_star = self.beta * self.psi_star + (1.0 - self.beta) * psi
+        self.psi_star = self.beta * self.psi_star + self._one_minus_beta * psi  # (18)

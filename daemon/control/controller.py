@@ -50,9 +50,13 @@ def initial_estimate(nominal: NominalModel, mass_scale: np.ndarray) -> np.ndarra
 class AdaptiveController:
     """One of CA, AVA, CA+AVA, CA+eAVA (``cfg.kind``) tracking ``trajectory``.
 
-    ``step(t, q, dq, tau_applied)`` -> tau (7,) [Nm]: the full joint torque, gravity included.
-    tau_applied is the torque the robot actually received over the last period (after any
-    clamping); it feeds the prediction error. Defaults to the last returned tau.
+    ``step(t, q, dq, tau_applied, dt)`` -> tau (7,) [Nm]: the full joint torque, gravity
+    included. tau_applied is the torque the robot actually received over the last period (after
+    any clamping); it feeds the prediction error. Defaults to the last returned tau. dt [s] is
+    the time elapsed since the previous tick (None: cfg.dt); every discrete part (W, y filters,
+    sigma, psi*, adaptation) integrates over it. The W/y filters take cfg.dt as the plant's
+    integration step (``FilteredRegressor`` substep). ``restart_filters`` restarts W and y after
+    a gap.
     """
 
     def __init__(
@@ -97,9 +101,14 @@ class AdaptiveController:
             sigma_floor=cfg.sigma_floor,
             constant=not cfg.blends,
         )
-        self.filtered = FilteredRegressor(self.regressors, cfg.T_filter, cfg.dt)
+        self.filtered = FilteredRegressor(self.regressors, cfg.T_filter, cfg.dt, substep=cfg.dt)
         self.nominal.set_parameters(self.adaptation.pi_hat)
         self._tau_prev = np.zeros(N_JOINTS)
+
+    def restart_filters(self) -> None:
+        """Restart W and y (after a gap of lost cycles): history forgotten, W = 0, y = 0; the next
+        tick only records (q, dq), so no sample spans the gap. pi_hat, sigma, psi* are kept."""
+        self.filtered.reset()
 
     @property
     def pi_hat(self) -> np.ndarray:
@@ -107,17 +116,21 @@ class AdaptiveController:
         return self.adaptation.pi_hat
 
     def step(
-        self, t: float, q: np.ndarray, dq: np.ndarray, tau_applied: np.ndarray | None = None
+        self, t: float, q: np.ndarray, dq: np.ndarray, tau_applied: np.ndarray | None = None,
+        dt: float | None = None,
     ) -> np.ndarray:
-        """One control tick at time t [s] with measured q [rad], dq [rad/s]; returns tau [Nm].
+        """One control tick at time t [s] with measured q [rad], dq [rad/s], dt [s] since the
+        previous tick (None: cfg.dt); returns tau [Nm].
 
         Every array it hands out (tau, and those in ``diag``) is fresh each tick."""
         cfg = self.cfg
+        if dt is None:
+            dt = cfg.dt
         adaptation = self.adaptation
         blending = self.blending
         pi_hat = adaptation.pi_hat
         filt = self.filtered
-        filt.update(q, dq, self._tau_prev if tau_applied is None else tau_applied)
+        filt.update(q, dq, self._tau_prev if tau_applied is None else tau_applied, dt)
         W, y = filt.W, filt.y
         y_tilde = W.dot(pi_hat)
         y_tilde -= y  # prediction error
@@ -126,7 +139,7 @@ class AdaptiveController:
         else:
             psi = uncertainty(y_tilde, y, cfg.Q, cfg.y_bar)
         q_d, dq_d, ddq_d = self.trajectory(t)
-        dq_r, ddq_r = blending.reference(q - q_d, dq - dq_d, dq_d, ddq_d, psi)
+        dq_r, ddq_r = blending.reference(q - q_d, dq - dq_d, dq_d, ddq_d, psi, dt)
         s = dq - dq_r
         d = self.diag
         d.pi_hat = pi_hat.copy()
@@ -148,8 +161,8 @@ class AdaptiveController:
         if adaptation.active:
             l = (y_tilde * self._kappa).dot(W)  # (15)
             l += yr_s
-            d.dDM = adaptation.step(l)
-        blending.advance(psi)
+            d.dDM = adaptation.step(l, dt)
+        blending.advance(psi, dt)
         d.t = t
         d.q_d, d.dq_d, d.s, d.tau = q_d, dq_d, s, tau
         d.E, d.E_star, d.sigma = blending.E, blending.E_star, blending.sigma

@@ -79,7 +79,8 @@ class NaturalAdaptation:
     """Natural adaptation of the links selected by ``mask``; the others keep their estimate.
 
     pi0: initial estimate (70,) [Pinocchio order], physically consistent on adapted links;
-    mask: (7,) bool, which links adapt; gamma: adaptation gain; dt: step [s].
+    mask: (7,) bool, which links adapt; gamma: adaptation gain; dt: step [s] (changed by
+    ``set_dt`` or per step).
     ``pi_hat`` (70,) is updated in place by ``step``.
     """
 
@@ -108,7 +109,7 @@ class NaturalAdaptation:
                     f"(pseudo-inertia eigenvalue {eig.min():.3g} <= 0)"
                 )
             self.F = np.linalg.cholesky(P0)
-        self._lmap = _LMAP * (-0.5 * self.gamma * self.dt)  # l -> -gamma dt / 2 L
+        self._lmap = _LMAP * (-0.5 * self.gamma * self.dt)  # l -> -gamma dt / 2 L (set_dt)
         # columns of l that belong to the adapted links (a slice when contiguous)
         self._lsel: slice | np.ndarray = (
             slice(10 * self._sel.start, 10 * self._sel.stop)
@@ -120,6 +121,15 @@ class NaturalAdaptation:
         self._L16 = self._L.reshape(16)  # a view
         self._pi_one = self.pi_hat[self._lsel] if self._n_sel == 1 else None  # a view
 
+    def set_dt(self, dt: float) -> None:
+        """The step [s] from now on (the map l -> -gamma dt / 2 L recomputed once per distinct
+        dt; the same dt again costs one comparison)."""
+        dt = float(dt)
+        if not dt > 0:
+            raise ValueError(f"NaturalAdaptation: dt must be > 0, got {dt}")
+        self.dt = dt
+        self._lmap = _LMAP * (-0.5 * self.gamma * dt)
+
     @property
     def active(self) -> bool:
         """Whether anything adapts."""
@@ -129,12 +139,15 @@ class NaturalAdaptation:
         """Current Pi_hat of the adapted links (n_adapted, 4, 4)."""
         return self.F @ np.swapaxes(self.F, -1, -2)
 
-    def step(self, l: np.ndarray) -> float:
-        """One step of eq. 6 with l (70,) = Y_r^T s + kappa W^T y_tilde (eq. 15); returns the
-        summed pseudo-distance Delta D_M between the estimates before and after the step.
+    def step(self, l: np.ndarray, dt: float | None = None) -> float:
+        """One step of eq. 6 over dt [s] (None: the last one) with l (70,) = Y_r^T s + kappa W^T
+        y_tilde (eq. 15); returns the summed pseudo-distance Delta D_M between the estimates
+        before and after the step.
 
         One adapted link (the usual case) takes plain 4x4 products (ndarray.dot costs half of a
         batched matmul at this size); several take the batched (n, 4, 4) form."""
+        if dt is not None and dt != self.dt:
+            self.set_dt(dt)
         if not self.active:
             return 0.0
         # X = -gamma dt / 2 F^T L F with the factor folded into the map l -> L; X is symmetric

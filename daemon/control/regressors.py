@@ -11,7 +11,7 @@
 - ``feedback``, ``slotine_li_with_feedback``: Y_H with Y_H pi = Y_r pi - k M s (eq. 13 with
   H = k M), and Y_r^T s, from the same two calls plus the kinetic-energy regressor.
 - ``FilteredRegressor``: W and y of the prediction error (Section III-A), first-order low-pass
-  filtered with time constant T, without measured acceleration.
+  filtered with time constant T, without measured acceleration, for the elapsed time of each tick.
 """
 
 from __future__ import annotations
@@ -100,47 +100,93 @@ class Regressors:
 class FilteredRegressor:
     """W and y: the dynamics Y pi = tau and the torque, both low-pass filtered (time constant T).
 
-    Discrete form at period dt, filter coefficient alpha = exp(-dt / T) (exact for a
-    piecewise-constant input). Over one period [t_{k-1}, t_k] the torque tau_{k-1} held by the
-    robot satisfies, for the Euler step the plant and the sampling make,
-        M(q_{k-1}) (dq_k - dq_{k-1}) / dt + C(q_{k-1}, dq_{k-1}) dq_{k-1} + g(q_{k-1}) = tau_{k-1},
-    i.e. Y(q_{k-1}, dq_{k-1}, (dq_k - dq_{k-1}) / dt) pi = tau_{k-1}: the momentum balance
-    d/dt(M dq) = tau + C^T dq - g integrated over the period, so no measured acceleration enters
-    (only the velocity increment, which the filter then smooths). Both W and y pass through the
-    same filter, so W pi = y holds at every tick for the true pi, up to the plant's discretization.
+    Each tick k brings the state (q_k, dq_k) and the torque tau_{k-1} the robot held over the
+    elapsed time dt [s] since tick k-1. The filter coefficient is alpha = exp(-dt / T) (exact
+    for an input held over dt). The sample Phi_k with Phi_k pi = tau_{k-1} needs no measured
+    acceleration; it assumes the plant integrates with semi-implicit Euler steps of ``substep``
+    h [s] (MuJoCo's 1 ms step; h = 0: a continuous-time plant), N = dt / h of them per tick:
+        M(q_j) (dq_{j+1} - dq_j) / h + C(q_j, dq_j) dq_j + g(q_j) = tau,
+        q_{j+1} = q_j + h dq_{j+1}.
+    - dt = h (one step): Phi = Y(q_{k-1}, dq_{k-1}, (dq_k - dq_{k-1}) / dt), exact.
+    - dt > h: the unseen sub-steps lie on a smooth curve; dq(s) = dq_{k-1} + b s + c s^2 is fitted
+      to dq_k and to sum_j h dq_j = q_k - q_{k-1} (both exact). Every sub-step satisfies the
+      relation above, so any weights summing to 1 give tau; the curve's error is a cubic whose
+      difference quotient vanishes at s = (dt - h) / 2 -+ sqrt((dt^2 - h^2) / 12) (two-point
+      Gauss-Legendre nodes as h -> 0), so Phi = (Y(node 1) + Y(node 2)) / 2 there, with
+      (q, dq, (dq(s + h) - dq(s)) / h) from the curve. Two regressor calls; exact for N = 2,
+      ~1e-10 relative on the ideal plant for N = 5.
+    Both W and y pass through the same filter, so W pi = y holds at every tick for the true pi,
+    up to the plant's discretization. ``reset`` forgets the history (after a gap in the ticks).
     """
 
-    def __init__(self, regressors: Regressors, T: float, dt: float) -> None:  # noqa: N803
-        if T <= 0 or dt <= 0:
-            raise ValueError("FilteredRegressor: T and dt must be > 0")
+    def __init__(
+        self, regressors: Regressors, T: float, dt: float, substep: float | None = None,  # noqa: N803
+    ) -> None:
+        h = dt if substep is None else substep
+        if T <= 0 or dt <= 0 or h < 0:
+            raise ValueError("FilteredRegressor: T and dt must be > 0, substep >= 0")
         self._reg = regressors
-        self.dt = float(dt)
-        self.alpha = math.exp(-dt / T)
-        # 0-d array operands: numpy takes them faster than Python floats
-        self._alpha = np.array(self.alpha)
-        self._beta = np.array(1.0 - self.alpha)
-        self._dt = np.array(self.dt)
+        self.T = float(T)
+        self.substep = float(h)
         self.W = np.zeros((N_JOINTS, N_PARAMS))
         self.y = np.zeros(N_JOINTS)
         self._q_prev: np.ndarray | None = None
         self._dq_prev = np.zeros(N_JOINTS)
+        self._x = np.empty((3, N_JOINTS))  # scratch: rows dq_{k-1}, q_k - q_{k-1}, dq_k - dq_{k-1}
+        self._set_dt(float(dt))
+
+    def _set_dt(self, dt: float) -> None:
+        """The per-dt constants: filter coefficients and the node map of the two-node form."""
+        self.dt = dt
+        self.alpha = math.exp(-dt / self.T)
+        # 0-d array operands: numpy takes them faster than Python floats
+        self._alpha = np.array(self.alpha)
+        self._beta = np.array(1.0 - self.alpha)
+        self._dt = np.array(dt)
+        h = self.substep
+        self._one_step = abs(dt - h) <= 1e-9 * dt  # Euler form, exact for one step
+        self._nodes = None
+        if dt > h and not self._one_step:
+            self._nodes = _node_map(dt, h)
 
     def reset(self) -> None:
-        """Forget the history (filters back to zero)."""
+        """Forget the history: W = 0 (in place), y = 0 (a fresh array); the next update only
+        records its state, so no sample spans the gap."""
         self.W[:] = 0.0
         self.y = np.zeros(N_JOINTS)
         self._q_prev = None
 
-    def update(self, q: np.ndarray, dq: np.ndarray, tau_prev: np.ndarray) -> None:
-        """Advance to tick k with the state (q_k, dq_k) and the torque tau_{k-1} applied since.
+    def update(
+        self, q: np.ndarray, dq: np.ndarray, tau_prev: np.ndarray, dt: float | None = None
+    ) -> None:
+        """Advance to tick k with the state (q_k, dq_k) and the torque tau_{k-1} applied over the
+        dt [s] since tick k-1 (None: the last dt).
 
         W is updated in place; y is replaced by a fresh array (earlier ones may be held)."""
-        if self._q_prev is not None:
-            ddq = dq - self._dq_prev
-            ddq /= self._dt
-            yk = pin.computeJointTorqueRegressor(  # a fresh array (returned by value)
-                self._reg._model, self._reg._data, self._q_prev, self._dq_prev, ddq
-            )
+        if dt is not None and dt != self.dt:
+            if not dt > 0:
+                raise ValueError(f"FilteredRegressor: dt must be > 0, got {dt}")
+            self._set_dt(float(dt))
+        q_prev = self._q_prev
+        if q_prev is not None:
+            reg, m, d = pin.computeJointTorqueRegressor, self._reg._model, self._reg._data
+            dq_prev = self._dq_prev
+            nodes = self._nodes
+            if nodes is None:  # one step (or dt < substep): Euler
+                ddq = dq - dq_prev
+                ddq /= self._dt
+                yk = reg(m, d, q_prev, dq_prev, ddq)  # a fresh array (returned by value)
+            else:  # two nodes on the fitted curve, (q, dq, ddq) of both from one product
+                x = self._x
+                x[0] = dq_prev
+                np.subtract(q, q_prev, out=x[1])
+                np.subtract(dq, dq_prev, out=x[2])
+                z = nodes.dot(x)  # (6, 7): q - q_{k-1}, dq, ddq at node 1, then node 2
+                z[0] += q_prev
+                z[3] += q_prev
+                yk = reg(m, d, z[0], z[1], z[2])
+                yk += reg(m, d, z[3], z[4], z[5])
+                yk *= _HALF
             W = self.W
             W -= yk
             W *= self._alpha  # W <- alpha W + (1 - alpha) Y = alpha (W - Y) + Y
@@ -150,3 +196,26 @@ class FilteredRegressor:
             self.y = y
         self._q_prev = q.copy()
         self._dq_prev = dq.copy()
+
+
+def _node_map(dt: float, h: float) -> np.ndarray:
+    """(6, 3) map from (dq_{k-1}, q_k - q_{k-1}, dq_k - dq_{k-1}) to (q - q_{k-1}, dq, ddq) at
+    the two nodes of the two-node form, for dt > h >= 0 [s].
+
+    Curve dq(s) = dq_{k-1} + b s + c s^2 with dq(dt) = dq_k and h sum_{j=1}^{N} dq(j h) =
+    q_k - q_{k-1} (N = dt / h; the sum in closed form, also for h = 0); at a node s:
+    q = q_{k-1} + s dq_{k-1} + b s (s + h) / 2 + c s (s + h) (2 s + h) / 6, ddq = b + c (2 s + h).
+    """
+    # per unit of (dq_{k-1}, dq_q, d_dq): A = d_dq / dt, B = dq_q / dt - dq_{k-1}
+    a_coef = np.array([0.0, 0.0, 1.0 / dt])
+    b_coef = np.array([-1.0, 1.0 / dt, 0.0])
+    c = 6.0 / ((dt + h) * (h - dt)) * (b_coef - 0.5 * (dt + h) * a_coef)
+    b = a_coef - dt * c
+    v0 = np.array([1.0, 0.0, 0.0])
+    half_w = math.sqrt((dt * dt - h * h) / 12.0)
+    rows = []
+    for s in (0.5 * (dt - h) - half_w, 0.5 * (dt - h) + half_w):
+        rows.append(s * v0 + 0.5 * s * (s + h) * b + s * (s + h) * (2.0 * s + h) / 6.0 * c)
+        rows.append(v0 + s * b + s * s * c)
+        rows.append(b + (2.0 * s + h) * c)
+    return np.array(rows)
