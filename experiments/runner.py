@@ -2,7 +2,8 @@
 
 Each tick goes through the daemon's own loop (read -> step -> guard -> write) with an in-process
 endpoint: the plant measures (q, dq), the controller steps, the safety chain guards, the command
-goes to the plant, which integrates 1 ms. The run ends at the duration or when the session stops
+goes to the plant, which integrates one robot period (``cycle_ms`` 1 ms physics steps, the torque
+held over them). The run ends at the duration or when the session stops
 on a limit (the controller asked for more torque than the robot allows, or the plant left its
 range or speed limits), as the KUKA box stops commanding.
 """
@@ -73,12 +74,19 @@ def run_experiment(
     out: Path | None = None,
     progress: bool = True,
     rerun: str = "off",
+    cycle_ms: int = 1,
 ) -> RunResult:
-    """Run ``exp`` with ``controller`` in process; write trace.npz and metrics.json to ``out``."""
+    """Run ``exp`` with ``controller`` in process; write trace.npz and metrics.json to ``out``.
+
+    cycle_ms: the robot's period [ms] (1..100, as a KUKA box runs): one tick per period, the plant
+    taking cycle_ms 1 ms physics steps with the torque held."""
+    if not (isinstance(cycle_ms, int) and 1 <= cycle_ms <= 100):
+        raise ValueError(f"run_experiment: cycle_ms must be an integer in 1..100, got {cycle_ms}")
     cfg = exp.controller_config(controller, a)
     plant_cfg = exp.plant.ideal() if ideal else exp.plant
     total = float(duration if duration is not None else exp.duration_s)
-    n_ticks = int(round(total / DT))
+    period = cycle_ms * DT  # [s]
+    n_ticks = int(round(total / period))
     traj = exp.task.trajectory
     q_init = traj(0.0)[0] + exp.task.initial_error
     plant = Plant(plant_cfg, seed=seed, q0=q_init)
@@ -91,7 +99,8 @@ def run_experiment(
 
         telemetry = Telemetry(rerun, app_id=f"eava-{exp.name}-{controller}",
                               blueprint=default_blueprint())
-    loop = ControlLoop(InprocEndpoint(plant), ctrl, experiment_safety(), trace=rec,
+    endpoint = InprocEndpoint(plant, dt_ns=cycle_ms * 1_000_000, cycle_steps=cycle_ms)
+    loop = ControlLoop(endpoint, ctrl, experiment_safety(), trace=rec,
                        telemetry=telemetry)
     show = _progress(sys.stderr) if progress else None
     wall0 = time.perf_counter()
@@ -99,7 +108,7 @@ def run_experiment(
     while rec.n < n_ticks and not loop.summary.stopped and not plant.stopped:
         loop.run(max_ticks=min(n_ticks, loop.summary.ticks + chunk))
         if show is not None:
-            show(rec.n * DT, total)
+            show(rec.n * period, total)
     wall = time.perf_counter() - wall0
     if telemetry is not None:
         telemetry.close()
