@@ -3,6 +3,19 @@
 ``read(timeout_s) -> JointState | None`` blocks until the next state (None on timeout);
 ``write(TorqueCommand)`` sends the answer. URLs: ``inproc``, ``zenoh://[locator]``,
 ``fri://HOST:PORT``. Malformed input is counted (``stats``) and dropped, never raised.
+
+Each endpoint also tells the loop what the robot side is:
+
+- ``period_ns``: the robot's cycle [ns] (FRI: the MSR's desiredMsrSampleTime; Zenoh: the
+  server's, from its t_ns per sequence step; in process: the plant's). The loop times the
+  controller by sequence count x period, never by the robot's timestamps.
+- ``robot_gravity()``: the gravity torque the robot side adds to every command for the last
+  state read [Nm] (FRI: the box's model, the MSR's gravity vector), or None when it adds none
+  (the simulator front-ends: they apply the full torque).
+
+HOLD is one thing on every endpoint: the arm held where it is, gravity compensated and damped
+(in process and over Zenoh: the plant's hold; over FRI: the box's joint impedance at the hold
+pose).
 """
 
 from __future__ import annotations
@@ -32,6 +45,9 @@ class Endpoint(Protocol):
     def close(self) -> None: ...
     @property
     def stats(self) -> dict[str, int]: ...
+    @property
+    def period_ns(self) -> int: ...
+    def robot_gravity(self) -> np.ndarray | None: ...
 
 
 class InprocRobot(Protocol):
@@ -39,10 +55,12 @@ class InprocRobot(Protocol):
 
     t: float
     stopped: bool
+    limit_exceeded: bool
 
     def measure(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]: ...
     def step(self, tau: np.ndarray) -> None: ...
     def stop(self, reason: str = ...) -> None: ...
+    def resume(self) -> None: ...
 
 
 def _fresh_vector(a: object) -> bool:
@@ -52,15 +70,21 @@ def _fresh_vector(a: object) -> bool:
 
 
 class InprocEndpoint:
-    """Lockstep endpoint around an in-process robot: read() measures, write() steps one period.
+    """Lockstep endpoint around an in-process robot: read() measures, write() steps one period
+    (``cycle_steps`` robot steps of ``dt_ns / cycle_steps`` each, the torque held over them).
 
-    HOLD commands (or a robot that stopped) make the robot hold; the session state reported is
-    CMD while the robot runs and MON once it stopped.
+    A HOLD command makes the robot hold (``robot.stop``) and the next TORQUE command resumes it,
+    as the Zenoh front-end does; the session state reported is CMD, and MON once the robot
+    stopped itself on a limit. The robot adds no gravity (``robot_gravity()`` is None).
     """
 
-    def __init__(self, robot: Any, dt_ns: int = 1_000_000) -> None:
+    def __init__(self, robot: Any, dt_ns: int = 1_000_000, cycle_steps: int = 1) -> None:
+        if cycle_steps < 1 or dt_ns <= 0:
+            raise ValueError(f"InprocEndpoint: dt_ns > 0 and cycle_steps >= 1, got {dt_ns}, "
+                             f"{cycle_steps}")
         self.robot = robot
         self.dt_ns = dt_ns
+        self.cycle_steps = cycle_steps
         self._seq = 0
         self._stats = {"states": 0, "commands": 0, "malformed": 0}
         self.tau_ext = np.zeros(7)
@@ -74,7 +98,7 @@ class InprocEndpoint:
         seq = self._seq
         values = dict(seq=seq & 0xFFFF, t_ns=seq * self.dt_ns, q=q, dq=dq, tau_msr=tau_msr,
                       tau_ext=tau_ext, quality=Quality.PERFECT,
-                      state=SessionState.MON if self.robot.stopped else SessionState.CMD)
+                      state=SessionState.MON if self._stopped_itself() else SessionState.CMD)
         # finite read-only float64 (7,) arrays (what a Plant's measure() hands out) are what
         # JointState's checks would make: skip its copies; anything else gets the checks
         fresh = all(_fresh_vector(a) for a in (q, dq, tau_msr, tau_ext))
@@ -82,11 +106,29 @@ class InprocEndpoint:
         self._stats["states"] += 1
         return state
 
+    def _stopped_itself(self) -> bool:
+        r = self.robot
+        return bool(r.stopped and getattr(r, "limit_exceeded", True))
+
+    @property
+    def period_ns(self) -> int:
+        """The robot's cycle [ns]."""
+        return self.dt_ns
+
+    def robot_gravity(self) -> np.ndarray | None:
+        """None: the in-process robot applies the full torque."""
+        return None
+
     def write(self, command: TorqueCommand) -> None:
         self._stats["commands"] += 1
-        if command.mode == CommandMode.HOLD and not self.robot.stopped:
-            self.robot.stop("daemon asked to hold")
-        self.robot.step(command.tau)
+        robot = self.robot
+        if command.mode == CommandMode.HOLD:
+            if not robot.stopped:
+                robot.stop("daemon asked to hold")
+        elif robot.stopped and not self._stopped_itself():
+            robot.resume()  # the hold was ours: commanding again
+        for _ in range(self.cycle_steps):
+            robot.step(command.tau)
         self._seq += 1
 
     def close(self) -> None:

@@ -1,8 +1,6 @@
-"""The control loop: read -> step -> guard -> write, once per robot state.
+"""The control loop: read -> gate -> step -> guard -> write, once per robot state.
 
-The controller's time is the robot's time since the session entered CMD (the trajectory starts
-when commanding starts). The robot side is the clock master (the KUKA box sends first; the
-simulator likewise): the loop
+The robot side is the clock master (the KUKA box sends first; the simulator likewise): the loop
 answers each state as soon as it arrives. A state that does not arrive within the watchdog period
 is a counted fault; after ``watchdog_limit`` consecutive faults the loop ends with
 ``WatchdogTimeout``. While the robot is not commanding (MON, OFF) the loop sends HOLD commands and
@@ -10,13 +8,30 @@ keeps the controller reset, so that entering CMD starts from a clean state witho
 A controller torque above the robot's limits either stops the session (``on_limit="stop"``: a
 HOLD command, as the KUKA box does on a limit) or is clamped by the safety chain (``"clamp"``).
 
-Clock: a state whose ``t_ns`` is not after the last accepted one (its sequence number ahead) is
-rejected like a stale state (HOLD, counted in ``clock_backward``). A forward jump of more than
-``max_step_s`` per sequence step between accepted states (a robot clock that leapt; lost
-states advance the sequence too and are not a jump) advances the controller's time by one
-nominal period only (counted in ``clock_jumps``), so the trajectory and the filters see a
-bounded step. After a watchdog fault the last sequence number and time are forgotten: a
+Time is the robot's cycle count, never its timestamps. Each state's elapsed time is
+dt = (sequence delta since the last state the controller saw) x the robot's period
+(``endpoint.period_ns``: FRI's desiredMsrSampleTime, the Zenoh server's or the plant's cycle);
+the controller's time is (sequence count since CMD began) x period, so the trajectory starts
+when commanding starts and a lost cycle advances it by one period. A gap of lost cycles is
+integrated once, in one tick of that dt; above ``FILTER_RESTART_CYCLES`` the controller's W/y
+filters restart (its momentum balance would span torques nobody knows). A period outside
+1..100 ms (FRI's range) is refused: the session stops (hold), naming it.
+
+Timestamps are checked for monotonicity only: a state whose ``t_ns`` is not after the last one
+(its sequence number ahead) is rejected like a stale state (HOLD, counted in ``clock_backward``);
+a forward leap larger than ``max_step_s`` per sequence step is counted (``clock_jumps``) and
+changes nothing else. After a watchdog fault the last sequence number and time are forgotten: a
 restarted robot (sequence and time from 0) is served from a clean state.
+
+Before the controller, each CMD state passes the plausibility gate (``daemon.gate``): a state that
+fails never reaches the controller, is counted per reason (``summary.gate``) and answered with a
+HOLD; ``gate.max_in_row`` failures in a row stop the session with the gate's reason (joint,
+field, value).
+
+The safety chain works in the robot's torque frame: on tau - g_robot, g_robot the gravity the
+robot side adds (``endpoint.robot_gravity()``: over FRI the MSR's gravity vector) or, for the
+simulator front-ends, which add none, the daemon's nominal-model gravity. Its fallbacks keep the
+gravity support and damp.
 """
 
 from __future__ import annotations
@@ -29,8 +44,10 @@ from typing import Any
 import numpy as np
 
 from daemon.control.controller import AdaptiveController
+from daemon.control.model import NominalModel
 from daemon.endpoint import Endpoint
 from daemon.errors import LifecycleError, LoopError, WatchdogTimeout
+from daemon.gate import PlausibilityGate
 from daemon.lifecycle import FlightRecorder, Lifecycle
 from daemon.safety import SafetyChain
 from daemon.timing import TickStats
@@ -39,6 +56,10 @@ from protocol.messages import CommandMode, JointState, SessionState, TorqueComma
 from protocol.robot import N_JOINTS, limits
 
 ON_LIMIT = ("stop", "clamp")
+MIN_PERIOD_NS = 1_000_000  # the shortest robot cycle served [ns] (FRI: 1 ms)
+MAX_PERIOD_NS = 100_000_000  # the longest [ns] (FRI: 100 ms)
+DEFAULT_PERIOD_NS = 1_000_000  # of an endpoint that states no period_ns [ns]
+FILTER_RESTART_CYCLES = 5  # a gap of more lost cycles restarts the W/y filters
 
 
 @dataclass
@@ -47,11 +68,15 @@ class LoopSummary:
 
     ticks: int = 0
     commanded: int = 0
+    commanded_ns: int = 0  # robot time commanded [ns]: sum of the commanded ticks' spans
     held: int = 0
     watchdog_faults: int = 0
     stale: int = 0
     clock_backward: int = 0
     clock_jumps: int = 0
+    gate: dict[str, int] = field(default_factory=dict)
+    filter_restarts: int = 0
+    period_ns: int = 0
     limit_exceeded: bool = False
     stopped: bool = False
     reason: str = ""
@@ -65,8 +90,10 @@ class ControlLoop:
     """Owns the loop. endpoint: the robot; controller: an AdaptiveController; safety: the chain
     (default: ``SafetyChain(limits())``); watchdog_s: state timeout [s]; trace: optional
     recorder; telemetry: optional object with ``push(record)``; on_limit: "stop" or "clamp";
-    max_step_s: longest robot time per sequence step before it counts as a clock jump [s]
-    (20 periods at 1 kHz: FRI cycles up to 20 ms)."""
+    max_step_s: longest robot time per sequence step before it counts as a clock jump [s];
+    gate: the plausibility gate (default ``PlausibilityGate(limits())``); gravity_model: the
+    nominal model whose gravity stands for the robot's when the endpoint adds none (default: a
+    ``NominalModel`` of the robot description)."""
 
     def __init__(
         self,
@@ -80,8 +107,10 @@ class ControlLoop:
         telemetry: Any = None,
         on_limit: str = "stop",
         flight_records: int = 200,
-        max_step_s: float = 0.02,
+        max_step_s: float = 0.2,
         clock: Callable[[], int] = time.perf_counter_ns,
+        gate: PlausibilityGate | None = None,
+        gravity_model: NominalModel | None = None,
     ) -> None:
         if on_limit not in ON_LIMIT:
             raise ValueError(f"on_limit: must be one of {ON_LIMIT}, got {on_limit!r}")
@@ -96,8 +125,11 @@ class ControlLoop:
         self.flight = FlightRecorder(flight_records)
         self.error: LoopError | None = None  # set by the caller when run() ended on one
         self._max_step_ns = round(max_step_s * 1e9)
-        self._period_ns = round(float(getattr(getattr(controller, "cfg", None), "dt", 1e-3))
-                                * 1e9)
+        self.gate = gate if gate is not None else PlausibilityGate(limits())
+        self._gravity_model = gravity_model
+        # an endpoint that does not say (a test double) adds no gravity and runs at 1 ms
+        self._endpoint_gravity: Callable[[], np.ndarray | None] = getattr(
+            endpoint, "robot_gravity", lambda: None)
         self._last_t_ns: int | None = None
         self.clock = clock
         self.stats = TickStats()
@@ -107,7 +139,9 @@ class ControlLoop:
         self._last_state_seq: int | None = None
         self.lifecycle = Lifecycle()  # unconfigured -> inactive (states read, zero torque)
         self.lifecycle.configure()
-        self._t0_ns = 0
+        self._n = 0  # robot cycles since CMD began (the controller's clock)
+        self._ctrl_seq = 0  # sequence number of the last state the controller saw
+        self._q_prev: np.ndarray | None = None  # its q (the gate's step reference)
         self._answer_ns = 0
         self._applied = np.zeros(N_JOINTS)
         self._zero = np.zeros(N_JOINTS)
@@ -149,6 +183,25 @@ class ControlLoop:
         ahead = (state.seq - last) & 0xFFFF
         return ahead == 0 or ahead > 0x8000
 
+    def _robot_gravity(self, q: np.ndarray) -> np.ndarray:
+        """g_robot [Nm]: what the robot side adds, or the nominal gravity if it adds none."""
+        g = self._endpoint_gravity()
+        if g is not None:
+            return g
+        if self._gravity_model is None:
+            self._gravity_model = NominalModel()
+        return self._gravity_model.gravity(q)
+
+    def _stop(self, state: JointState, reason: str) -> TorqueCommand:
+        """End commanding with ``reason``; the HOLD answering ``state``."""
+        s = self.summary
+        if not s.stopped:
+            s.stopped = True
+            s.reason = reason
+        cmd = self._hold(state)
+        self.flight.record(state, cmd)
+        return cmd
+
     def tick(self, state: JointState) -> TorqueCommand:
         """Answer one state (the loop's body; also usable directly in lockstep tests)."""
         s = self.summary
@@ -163,10 +216,16 @@ class ControlLoop:
         steps = 1 if self._last_state_seq is None else (state.seq - self._last_state_seq) & 0xFFFF
         self._last_state_seq = state.seq
         self._last_t_ns = state.t_ns
-        if (last_t is not None and self._active
-                and state.t_ns - last_t > self._max_step_ns * max(1, steps)):
-            s.clock_jumps += 1  # a forward leap: the controller's clock moves one period
-            self._t0_ns += state.t_ns - last_t - self._period_ns * max(1, steps)
+        if last_t is not None and state.t_ns - last_t > self._max_step_ns * steps:
+            s.clock_jumps += 1  # a forward leap: counted; time is the cycle count regardless
+        period = int(getattr(self.endpoint, "period_ns", DEFAULT_PERIOD_NS))
+        s.period_ns = period
+        if not MIN_PERIOD_NS <= period <= MAX_PERIOD_NS:
+            if self._active:
+                self._active = False
+            return self._stop(state, f"robot period {period * 1e-6:.4g} ms outside "
+                                     f"{MIN_PERIOD_NS // 1_000_000}..{MAX_PERIOD_NS // 1_000_000}"
+                                     " ms: refusing to command (hold)")
         if state.state != SessionState.CMD or s.stopped:
             if self._active:
                 self._active = False
@@ -174,17 +233,40 @@ class ControlLoop:
             cmd = self._hold(state)
             self.flight.record(state, cmd)
             return cmd
-        if not self._active:  # entering CMD: clean controller state
-            self.controller.reset()
-            # the rate limiter ramps from the torque the robot applies now (its hold torque:
-            # on the KUKA box gravity compensation), not from zero, which would drop the arm
-            self.safety.reset(np.clip(state.tau_msr, -self._tau_max, self._tau_max))
-            self._applied[:] = 0.0
-            self._t0_ns = state.t_ns
-            self._active = True
+        gap = (state.seq - self._ctrl_seq) & 0xFFFF if self._active else 1
+        rejection = self.gate.check(state, self._q_prev if self._active else None, gap * period
+                                    * 1e-9)
+        if rejection is not None:  # never reaches the controller
+            s.gate = dict(self.gate.counts)
+            if self.gate.exhausted:
+                return self._stop(state, f"plausibility gate: {self.gate.in_row} states in a "
+                                         f"row rejected, the last: {rejection.describe()}: "
+                                         "stopped (hold)")
+            s.held += 1
+            cmd = self._hold(state)
+            self.flight.record(state, cmd)
+            return cmd
         ctrl = self.controller
-        t = (state.t_ns - self._t0_ns) * 1e-9  # controller time: since commanding started
-        tau = ctrl.step(t, state.q, state.dq, self._applied)
+        if not self._active:  # entering CMD: clean controller state, its clock from 0
+            ctrl.reset()
+            g = self._robot_gravity(state.q)
+            # the rate limiter ramps tau_add from what the robot applies now above its gravity
+            # (on the KUKA box: its hold, about 0), not from zero total torque
+            self.safety.reset(np.clip(state.tau_msr - g, -self._tau_max, self._tau_max))
+            self._applied[:] = 0.0
+            self._n = 0
+            self._active = True
+        else:
+            self._n += gap
+            if gap > FILTER_RESTART_CYCLES:
+                ctrl.restart_filters()
+                s.filter_restarts += 1
+            g = self._robot_gravity(state.q)
+        self._ctrl_seq = state.seq
+        self._q_prev = state.q
+        dt = gap * period * 1e-9
+        t = self._n * period * 1e-9  # controller time: robot cycles since commanding started
+        tau = ctrl.step(t, state.q, state.dq, self._applied, dt=dt)
         if self.trace is not None:
             self.trace.record(t, state.q, state.dq, ctrl.diag, state.tau_ext)
         w = self._work
@@ -194,16 +276,14 @@ class ControlLoop:
         if over:
             s.limit_exceeded = True
             if self.on_limit == "stop":
-                s.stopped = True
-                s.reason = "controller torque above the robot's limits: stopped (hold)"
-                cmd = self._hold(state)
-                self.flight.record(state, cmd)
-                return cmd
-        safe = self.safety.apply(tau, state.q, state.dq)
+                return self._stop(state, "controller torque above the robot's limits: stopped "
+                                         "(hold)")
+        safe = self.safety.apply(tau, state.q, state.dq, g, dt)
         self._applied[:] = safe
         cmd = TorqueCommand(seq=self._seq, state_seq=state.seq, tau=safe, mode=CommandMode.TORQUE)
         self._seq += 1
         s.commanded += 1
+        s.commanded_ns += gap * period
         self.flight.record(state, cmd)
         compute_ns = self.clock() - t0
         self.stats.record(compute_ns, 0, 0)
@@ -222,6 +302,7 @@ class ControlLoop:
             "compute_us": compute_ns * 1e-3, "rtt_us": self._answer_ns * 1e-3, "late": 0,
             "missed": self.summary.watchdog_faults, "safety_flags": self.safety.last_flags,
             "session_state": int(state.state), "quality": int(state.quality),
+            "gate_rejected": self.gate.rejected,
         })
 
     # --- the loop --------------------------------------------------------------------------
@@ -270,6 +351,7 @@ class ControlLoop:
                 "envelope": self.safety.counters.envelope,
             }
             s.endpoint = dict(self.endpoint.stats)
+            s.gate = dict(self.gate.counts)
             s.timing = self.stats.summary()
             if self.telemetry is not None:
                 s.telemetry_dropped = int(getattr(self.telemetry, "dropped", 0))

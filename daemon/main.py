@@ -40,6 +40,7 @@ from daemon.control.task import Task
 from daemon.endpoint import Endpoint
 from daemon.endpoints import open_endpoint, parse_url
 from daemon.errors import ConfigError, EndpointError, LoopError
+from daemon.gate import DEFAULT_MAX_IN_ROW
 from daemon.loop import ON_LIMIT
 from daemon.safety import DEFAULT_RATE
 from protocol import keys
@@ -80,6 +81,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--on-limit", choices=ON_LIMIT, default="stop")
     p.add_argument("--on-leave-cmd", choices=LEAVE_CMD, default="exit",
                    help="when the robot leaves CMD after commanding: exit, or wait for CMD again")
+    p.add_argument("--gate-max-in-row", type=int, default=DEFAULT_MAX_IN_ROW, metavar="N",
+                   help="implausible states in a row that stop the session "
+                        f"(default {DEFAULT_MAX_IN_ROW})")
     p.add_argument("--rate-limit", type=float, default=DEFAULT_RATE, metavar="NM_PER_S",
                    help=f"torque rate limit [Nm/s] (default {DEFAULT_RATE:g}; experiments: 1e6)")
     p.add_argument("--rerun", default="off", metavar="off|spawn|connect:URL|save:FILE.rrd")
@@ -129,7 +133,7 @@ class Plan:
     cfg: ControllerConfig
     task: Task | None
     config_name: str | None
-    n_commanded: int | None  # commanded ticks to run (None: unbounded)
+    duration_ns: int | None  # robot time to command [ns] (None: unbounded)
     max_ticks: int | None
     trace_capacity: int
 
@@ -144,11 +148,15 @@ def make_plan(args: argparse.Namespace) -> Plan:
     duration = args.duration if args.duration is not None else d.get("duration_s")
     if duration is not None and not (duration > 0):
         raise ConfigError("duration", f"must be > 0 [s], got {duration!r}")
-    n_cmd = None if duration is None or math.isinf(duration) else max(1, round(duration / cfg.dt))
+    duration_ns = None if duration is None or math.isinf(duration) else round(duration * 1e9)
+    # trace rows: at most one per 1 ms cycle of the duration (fewer at longer cycles)
+    n_cmd = None if duration_ns is None else max(1, round(duration / cfg.dt))
     if args.max_ticks is not None and args.max_ticks < 1:
         raise ConfigError("max-ticks", f"must be >= 1, got {args.max_ticks}")
     if not (math.isfinite(args.rate_limit) and args.rate_limit > 0):
         raise ConfigError("rate-limit", f"must be a rate > 0 [Nm/s], got {args.rate_limit!r}")
+    if args.gate_max_in_row < 1:
+        raise ConfigError("gate-max-in-row", f"must be >= 1, got {args.gate_max_in_row}")
     if args.watchdog_limit < 1:
         raise ConfigError("watchdog-limit", f"must be >= 1, got {args.watchdog_limit}")
     for name in ("watchdog", "startup_timeout"):
@@ -161,7 +169,7 @@ def make_plan(args: argparse.Namespace) -> Plan:
         parse_rerun_option(args.rerun)
     bounds = [n for n in (n_cmd, args.max_ticks) if n is not None]
     capacity = min(bounds) if bounds else DEFAULT_TRACE_CAPACITY
-    return Plan(cfg, task, args.config, n_cmd, args.max_ticks, capacity)
+    return Plan(cfg, task, args.config, duration_ns, args.max_ticks, capacity)
 
 
 # --- the session -------------------------------------------------------------------------------
@@ -201,6 +209,13 @@ class _Session:
     @property
     def stats(self) -> dict[str, int]:
         return self.endpoint.stats
+
+    @property
+    def period_ns(self) -> int:
+        return self.endpoint.period_ns
+
+    def robot_gravity(self) -> np.ndarray | None:
+        return self.endpoint.robot_gravity()
 
 
 def _wait_first_state(endpoint: Endpoint, timeout_s: float,
@@ -297,7 +312,7 @@ def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: li
     if plan.task is not None:
         controller = AdaptiveController(plan.cfg, plan.task.trajectory, nominal=nominal)
     trace = TraceRecorder(plan.trace_capacity) if args.trace is not None else None
-    if trace is not None and plan.n_commanded is None and plan.max_ticks is None:
+    if trace is not None and plan.duration_ns is None and plan.max_ticks is None:
         log.warning("unbounded run: the trace keeps the first %d commanded ticks", trace.capacity)
 
     summary: dict[str, Any] = {"endpoint_url": args.endpoint, "controller": args.controller,
@@ -332,9 +347,13 @@ def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: li
 
                 # the daemon cannot import dashboards: the blueprint comes as a saved .rbl file
                 telemetry = Telemetry(args.rerun, blueprint_file=args.blueprint)
+            from daemon.gate import PlausibilityGate
+
             loop = ControlLoop(session, controller, safety, watchdog_s=args.watchdog,
                                watchdog_limit=args.watchdog_limit, trace=trace,
-                               telemetry=telemetry, on_limit=args.on_limit)
+                               telemetry=telemetry, on_limit=args.on_limit,
+                               gate=PlausibilityGate(limits(), max_in_row=args.gate_max_in_row),
+                               gravity_model=NominalModel())
             try:
                 summary["realtime"] = policy.apply()
             except ConfigError as e:  # --realtime enforce could not get what it asked for
@@ -356,12 +375,13 @@ def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: li
         summary.update(
             ticks=s.ticks, commanded=s.commanded, held=s.held, watchdog_faults=s.watchdog_faults,
             stale=s.stale, clock_backward=s.clock_backward, clock_jumps=s.clock_jumps,
+            gate=s.gate, filter_restarts=s.filter_restarts, period_ms=s.period_ns * 1e-6,
             limit_exceeded=s.limit_exceeded, stopped=s.stopped,
             safety=s.safety, endpoint=endpoint.stats,  # after the final HOLD
             compute_us={k: s.timing.get("compute", {}).get(k, math.nan)
                         for k in ("p50", "p99", "max")},
             telemetry_dropped=s.telemetry_dropped,
-            commanded_s=s.commanded * plan.cfg.dt,
+            commanded_s=s.commanded_ns * 1e-9,
         )
     else:
         summary.update(ticks=0, commanded=0, held=0, watchdog_faults=0, stale=0,
@@ -391,7 +411,7 @@ def _serve(args: argparse.Namespace, plan: Plan, loop: Any, session: _Session,
     def until() -> bool:
         if stop.is_set():
             why.append(f"signal {caught[0] if caught else ''}".strip())
-        elif plan.n_commanded is not None and s.commanded >= plan.n_commanded:
+        elif plan.duration_ns is not None and s.commanded_ns >= plan.duration_ns:
             why.append("duration reached")
         elif args.on_leave_cmd == "exit" and session.left_cmd is not None:
             why.append(f"robot left CMD (state {session.left_cmd.name})")

@@ -14,7 +14,7 @@ Entity paths (joints by ``JOINT_NAMES``, links ``link1``..``link7``)::
     adaptation/m_hat/<link>  adaptation/pi_hat/<link> (10 series)  adaptation/dDM
     adaptation/y_tilde/<joint>
     timing/compute_us  timing/rtt_us  timing/late  timing/missed
-    status/safety_flags  status/session_state  status/quality
+    status/safety_flags  status/session_state  status/quality  status/gate_rejected
     arm/q/skeleton  arm/q/joints  arm/q/frames  arm/q_d/skeleton  arm/q_d/joints  (at ``arm_hz``)
 
 The limit lines are constant; they are logged at the first and last tick of every batch, so the
@@ -66,6 +66,7 @@ SCALAR_FIELDS = (
     "safety_flags",
     "session_state",
     "quality",
+    "gate_rejected",
 )
 N_PARAMS = 10 * N_JOINTS
 #: Pinocchio's per-link order of the 10 inertial parameters.
@@ -106,6 +107,7 @@ SCALAR_STREAMS = {
     "status/safety_flags": "safety_flags",
     "status/session_state": "session_state",
     "status/quality": "quality",
+    "status/gate_rejected": "gate_rejected",
 }
 ARM = "arm"
 ARM_STREAMS = (
@@ -520,6 +522,7 @@ def synthetic_record(i: int, dt: float = 1e-3) -> dict[str, Any]:
         "late": 0,
         "missed": 0,
         "safety_flags": 0,
+        "gate_rejected": 0,
         "session_state": 2,
         "quality": 3,
     }

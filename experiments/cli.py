@@ -13,6 +13,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from daemon.control.config import CONTROLLERS
+from daemon.errors import ConfigError
 
 
 def _run_args(p: argparse.ArgumentParser) -> None:
@@ -29,23 +30,29 @@ def _run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--transport", choices=("inproc", "zenoh", "fri"), default="inproc",
                    help="inproc (default), or robot server and daemon as two processes over "
                         "Zenoh or FRI 1.x on 127.0.0.1, in lockstep")
+    p.add_argument("--cycle-ms", type=int, default=1, metavar="N",
+                   help="the robot's cycle [ms], 1..100 (default 1; a KUKA box runs 1..100 ms): "
+                        "each command is held over N 1 ms physics steps")
 
 
 def _run(args: argparse.Namespace) -> int:
     from experiments.config import load
     from experiments.runner import run_experiment
 
+    if not 1 <= args.cycle_ms <= 100:
+        raise ConfigError("cycle-ms", f"must be in 1..100 [ms], got {args.cycle_ms}")
     exp = load(args.experiment)
     out = args.out or Path("runs") / f"{exp.name}-{args.controller}"
     if args.transport == "inproc":
         r = run_experiment(exp, args.controller, a=args.a, ideal=args.ideal,
                            duration=args.duration, seed=args.seed, out=out, progress=True,
-                           rerun=args.rerun)
+                           rerun=args.rerun, cycle_ms=args.cycle_ms)
     else:
         from experiments.transport import run_over_transport
 
         r = run_over_transport(exp, args.controller, args.transport, a=args.a, ideal=args.ideal,
-                               duration=args.duration, seed=args.seed, out=out, rerun=args.rerun)
+                               duration=args.duration, seed=args.seed, out=out, rerun=args.rerun,
+                               cycle_ms=args.cycle_ms)
     m = r.metrics
     if sys.stdout.isatty():
         print(f"{exp.name} {args.controller}: final |q~| {m['final_q_err']:.4f} rad, "

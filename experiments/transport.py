@@ -83,8 +83,12 @@ def run_over_transport(
     out: Path | None = None,
     rerun: str = "off",
     timeout_s: float | None = None,
+    cycle_ms: int = 1,
+    sim_extra: tuple[str, ...] = (),
 ) -> RunResult:
-    """Run ``exp`` with the server and the daemon as separate processes over ``transport``."""
+    """Run ``exp`` with the server and the daemon as separate processes over ``transport``;
+    cycle_ms: the robot's cycle [ms]; sim_extra: more ``eava sim`` arguments (e.g.
+    ``--timestamp-start``)."""
     if transport not in ("zenoh", "fri"):
         raise ValueError(f"transport: must be 'zenoh' or 'fri' here, got {transport!r}")
     if exp.source is None:
@@ -96,7 +100,8 @@ def run_over_transport(
     d_trace, d_summary = work / "daemon_trace.npz", work / "daemon_summary.json"
     src = str(exp.source)
     sim_args = ["sim", "--scenario", src, "--lockstep", "--duration", f"{total}",
-                "--seed", str(seed), "--stats", str(sim_stats), "--trace", str(sim_trace)]
+                "--seed", str(seed), "--stats", str(sim_stats), "--trace", str(sim_trace),
+                "--cycle-ms", str(cycle_ms), *sim_extra]
     d_args = ["daemon", "--controller", controller, "--config", src, "--duration", f"{total}",
               "--trace", str(d_trace), "--summary", str(d_summary),
               "--rate-limit", f"{EXPERIMENT_RATE_LIMIT}", "--on-limit", "stop",
@@ -161,7 +166,8 @@ def run_over_transport(
     )
     m.update(violation=stats.get("violation") or (summary.get("reason") if summary.get("stopped")
              else None), ideal=bool(ideal), seed=int(seed), wall_s=wall, transport=transport,
-             daemon=summary, server=stats, ticks_expected=int(round(total / DT)))
+             daemon=summary, server=stats, ticks_expected=int(round(total / (cycle_ms * DT))),
+             cycle_ms=int(cycle_ms))
     if out is not None:
         write_run(out, trace, m)
     return RunResult(trace=trace, metrics=m, out_dir=out, wall_s=wall)

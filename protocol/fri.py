@@ -695,6 +695,28 @@ def mirror_cmd(msr: FriMsr, send_seq: int, *, krl: FriCmd | None = None) -> FriC
     return _torque_cmd(msr, _ZERO_TAU, _u16("torque_cmd.send_seq", send_seq), krl)
 
 
+def hold_cmd(msr: FriMsr, q_hold: object, stiffness: object, damping: object, send_seq: int,
+             *, krl: FriCmd | None = None) -> FriCmd:
+    """The CMD that holds the arm in CMD: the torque-mode flags (the box lets cmdFlags change only
+    in MON), the box's joint impedance at ``q_hold`` [rad] with ``stiffness`` [Nm/rad] (> 0) and
+    normalized ``damping`` (0..1) per joint, zero added torque: the box applies
+    k (q_hold - q) + D(d) + gravity(q), the arm held where it is, gravity compensated, damped."""
+    seq = _u16("hold_cmd.send_seq", send_seq)
+    cmd = _torque_cmd(msr, _ZERO_TAU, seq, krl)
+    values = {}
+    for name, v in (("jnt_pos", q_hold), ("jnt_stiffness", stiffness), ("jnt_damping", damping)):
+        a = np.array(np.broadcast_to(np.asarray(v, dtype=np.float64), (LBR_MNJ,)))
+        if not all_finite(a):
+            raise ValueError(f"hold_cmd.{name}: non-finite value")
+        a.setflags(write=False)
+        values[name] = a
+    if not (np.all(values["jnt_stiffness"] > 0.0) and np.all(values["jnt_damping"] >= 0.0)
+            and np.all(values["jnt_damping"] <= 1.0)):
+        raise ValueError("hold_cmd: stiffness must be > 0 and damping in [0, 1]")
+    cmd.__dict__.update(values)
+    return cmd
+
+
 def _torque_cmd(msr: FriMsr, tau: np.ndarray, send_seq: int, krl: FriCmd | None) -> FriCmd:
     """torque_cmd with ``tau`` a checked read-only (7,) float64 array and ``send_seq`` a u16."""
     jnt_pos = msr.cmd_jnt_pos + msr.cmd_jnt_pos_fri_offset

@@ -46,6 +46,7 @@ class Loop:
             late=k // 100,
             missed=k // 250,
             safety_flags=k % 4,
+            gate_rejected=k // 10,
             session_state=2,
             quality=3,
         )

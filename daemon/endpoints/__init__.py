@@ -4,7 +4,9 @@
   ``zenoh://tcp/HOST:PORT`` to that locator (protocols tcp, udp, tls, quic).
 - ``fri://HOST:PORT`` binds the UDP port on HOST (default 127.0.0.1:49938) and answers the KUKA
   box: the first sender of a valid MSR, or only ``peer`` when given (query or option).
-  ``fri://`` query options: ``peer=HOST:PORT``, ``cutoff_hz=F`` (velocity low-pass).
+  ``fri://`` query options: ``peer=HOST:PORT``, ``cutoff_hz=F`` (velocity low-pass),
+  ``hold_stiffness=K`` (the HOLD's joint stiffness [Nm/rad]: one number or 7 comma-separated)
+  and ``hold_damping=D`` (its normalized damping, 0..1; default 0.7).
 - ``inproc`` needs a robot object in the same process: build
   ``daemon.endpoint.InprocEndpoint(robot)`` directly.
 
@@ -27,7 +29,7 @@ log = logging.getLogger(__name__)
 DEFAULT_ZENOH_LOCATOR = "tcp/127.0.0.1:7447"  # protocol.keys.SERVER_ENDPOINT (no zenoh import)
 DEFAULT_FRI_HOST = "127.0.0.1"
 ZENOH_PROTOCOLS = ("tcp", "udp", "tls", "quic")
-FRI_QUERY_KEYS = ("peer", "cutoff_hz")
+FRI_QUERY_KEYS = ("peer", "cutoff_hz", "hold_stiffness", "hold_damping")
 
 
 @dataclass(frozen=True)
@@ -180,6 +182,20 @@ def open_endpoint(url: str, robot: str = "lwr", **opts: Any) -> Endpoint:
         kwargs: dict[str, Any] = {"peer": peer}
         if cutoff is not None:
             kwargs["cutoff_hz"] = cutoff
+        for key in ("hold_stiffness", "hold_damping"):
+            value = merged.get(key)
+            if isinstance(value, str):
+                try:
+                    value = [float(x) for x in value.split(",")]
+                except ValueError:
+                    raise ValueError(
+                        f"endpoint URL {url!r}: {key} {value!r} is not a number or a list of 7"
+                    ) from None
+                if len(value) not in (1, 7):
+                    raise ValueError(f"endpoint URL {url!r}: {key} needs 1 or 7 numbers, "
+                                     f"got {len(value)}")
+            if value is not None:
+                kwargs[key] = value
         endpoint = FriEndpoint(spec.host, spec.port, **kwargs)
     endpoint.open()
     return endpoint  # type: ignore[no-any-return]

@@ -12,10 +12,23 @@ MSR -> JointState: seq = sendSeqCount; t_ns = timestamp rounded to ns, made stri
 desiredMsrSampleTime, reset on a sequence gap: ``gaps``); tau_msr = msrJntTrq;
 tau_ext = estExtJntTrq; state, quality as the MSR's.
 
+Robot side: ``period_ns`` is desiredMsrSampleTime (rounded to the microsecond; the loop refuses
+one outside 1..100 ms); ``robot_gravity()`` the last MSR's gravity vector, which the box adds to
+every addJntTrq. A position outside the joint range (plus the gate's margin) or a step the speed
+limit does not allow is kept out of the velocity estimator (``implausible``): the loop's
+plausibility gate rejects that state, and the estimate is not poisoned for the states after it.
+
 ``write`` answers the last MSR, once (a second write for it is dropped: ``duplicate_writes``):
-in CMD with a TORQUE command, ``torque_cmd`` with addJntTrq = tau - gravity (the box adds its own
-gravity model to addJntTrq; the controller's tau is the full torque); otherwise (MON, OFF, or a
-HOLD command) ``mirror_cmd`` with zero torque. Both mirror jntPos = cmdJntPos + cmdJntPosFriOffset.
+
+- CMD and a TORQUE command: ``torque_cmd`` with addJntTrq = tau - gravity (the box adds its own
+  gravity model to addJntTrq; the controller's tau is the full torque), zero stiffness and
+  damping, jntPos = cmdJntPos + cmdJntPosFriOffset;
+- CMD and a HOLD command: ``hold_cmd``, the box's joint impedance at the pose measured when the
+  hold began, ``hold_stiffness`` [Nm/rad] and ``hold_damping`` (normalized), zero addJntTrq: the
+  arm held where it is, gravity compensated (the box's model) and damped. The flags are those of
+  torque mode, so the box (which lets cmdFlags change only in MON) accepts the switch;
+- MON, OFF: ``mirror_cmd`` (jntPos = cmdJntPos + cmdJntPosFriOffset, zero torque): the box holds.
+
 Our sendSeqCount increments per packet (16-bit wrap); reflSeqCount echoes the MSR's.
 """
 
@@ -28,6 +41,7 @@ import time
 import numpy as np
 
 from daemon.errors import EndpointError
+from daemon.gate import DEFAULT_MARGIN, DEFAULT_STEP_FACTOR, positions_plausible
 from daemon.velocity import DEFAULT_CUTOFF_HZ, DEFAULT_MAX_GAP, VelocityEstimator
 from protocol.fri import (
     FRI_DEFAULT_PORT,
@@ -36,6 +50,7 @@ from protocol.fri import (
     FriMsr,
     decode_msr,
     encode_cmd,
+    hold_cmd,
     mirror_cmd,
     torque_cmd,
 )
@@ -47,12 +62,16 @@ from protocol.messages import (
     TorqueCommand,
     trusted,
 )
-from protocol.robot import DT
+from protocol.robot import DT, N_JOINTS, limits
 
 log = logging.getLogger(__name__)
 
 RECV_BUFFER = 2048  # > MSR size, so an oversized datagram is seen as such, not truncated to fit
-MAX_PERIOD_S = 0.1  # FRI cycles are 1..100 ms; a desiredMsrSampleTime outside is ignored
+MAX_PERIOD_S = 0.1  # FRI cycles are 1..100 ms; the estimator ignores a desiredMsrSampleTime outside
+# The HOLD's joint impedance: stiff enough that exp1's payload sags ~1 cm-rad at most, soft enough
+# on the wrist (small inertia) for the box's discrete joint controller; damping ratio 0.7.
+DEFAULT_HOLD_STIFFNESS = (1000.0, 1000.0, 1000.0, 1000.0, 500.0, 200.0, 200.0)  # [Nm/rad]
+DEFAULT_HOLD_DAMPING = 0.7  # normalized (a damping ratio) [-]
 
 Address = tuple[str, int]
 
@@ -70,7 +89,9 @@ def _resolve(host: str, port: int, what: str) -> tuple[socket.AddressFamily, Add
 class FriEndpoint:
     """Endpoint speaking FRI 1.x. host, port: where to bind [UDP] (port 0: any free port, see
     ``address``); peer: the only (host, port) answered (None: the first valid sender);
-    cutoff_hz: velocity low-pass cutoff [Hz]; max_gap: longest gap bridged [periods]."""
+    cutoff_hz: velocity low-pass cutoff [Hz]; max_gap: longest gap bridged [periods];
+    hold_stiffness [Nm/rad] (> 0) and hold_damping (normalized, 0..1): the HOLD's joint
+    impedance, scalars or (7,)."""
 
     def __init__(
         self,
@@ -80,7 +101,23 @@ class FriEndpoint:
         peer: Address | None = None,
         cutoff_hz: float = DEFAULT_CUTOFF_HZ,
         max_gap: int = DEFAULT_MAX_GAP,
+        hold_stiffness: object = DEFAULT_HOLD_STIFFNESS,
+        hold_damping: object = DEFAULT_HOLD_DAMPING,
     ) -> None:
+        k = np.broadcast_to(np.asarray(hold_stiffness, dtype=float), (N_JOINTS,)).copy()
+        d = np.broadcast_to(np.asarray(hold_damping, dtype=float), (N_JOINTS,)).copy()
+        if not (np.all(np.isfinite(k)) and np.all(k > 0.0)):
+            raise ValueError(f"fri: hold_stiffness must be > 0 [Nm/rad], got {k.tolist()}")
+        if not (np.all(np.isfinite(d)) and np.all(d >= 0.0) and np.all(d <= 1.0)):
+            raise ValueError(f"fri: hold_damping must be in [0, 1], got {d.tolist()}")
+        self.hold_stiffness, self.hold_damping = k, d
+        self._hold_pose: np.ndarray | None = None
+        lim = limits()
+        self._q_lo, self._q_hi = lim.q_min - DEFAULT_MARGIN, lim.q_max + DEFAULT_MARGIN
+        self._step_rate = DEFAULT_STEP_FACTOR * lim.dq_max
+        self._fed_q: np.ndarray | None = None  # last position fed to the velocity estimator
+        self._fed_seq = 0
+        self._period_ns = round(DT * 1e9)
         self.host = host
         self.port = port
         self._peer_option = peer
@@ -95,7 +132,8 @@ class FriEndpoint:
         self._t_ns: int | None = None
         self._stats = {
             "states": 0, "commands": 0, "malformed": 0, "foreign": 0, "gaps": 0,
-            "skipped": 0, "nonmonotone": 0, "duplicate_writes": 0,
+            "skipped": 0, "nonmonotone": 0, "duplicate_writes": 0, "implausible": 0,
+            "holds": 0,
         }
 
     # --- lifecycle -------------------------------------------------------------------------
@@ -150,12 +188,24 @@ class FriEndpoint:
         return msr
 
     def _ingest(self, msr: FriMsr) -> np.ndarray:
-        """Feed one accepted MSR to the velocity estimator; its estimate [rad/s]."""
+        """Feed one accepted MSR to the velocity estimator (unless its position is implausible);
+        the estimate [rad/s]."""
         period = msr.desired_msr_sample_time
+        self._period_ns = round(period * 1e6) * 1000  # the loop refuses one outside 1..100 ms
         period = round(period, 6) if 0.0 < period <= MAX_PERIOD_S else DT
         self.velocity.set_period(period)
         self._stats["states"] += 1
-        return self.velocity.update(msr.send_seq, msr.msr_jnt_pos)
+        q = msr.msr_jnt_pos
+        prev = self._fed_q
+        steps = (msr.send_seq - self._fed_seq) & 0xFFFF
+        if prev is not None and not 0 < steps <= DEFAULT_MAX_GAP:
+            prev = None  # a restart or a long gap: no step to judge
+        if not positions_plausible(q, prev, steps * period, self._q_lo, self._q_hi,
+                                   self._step_rate):
+            self._stats["implausible"] += 1
+            return self.velocity.estimate
+        self._fed_q, self._fed_seq = q, msr.send_seq
+        return self.velocity.update(msr.send_seq, q)
 
     def _recv(self, timeout_s: float | None) -> tuple[bytes, tuple] | None:
         sock = self._sock
@@ -224,6 +274,15 @@ class FriEndpoint:
         """The last MSR returned by ``read``."""
         return self._last
 
+    @property
+    def period_ns(self) -> int:
+        """The box's cycle [ns]: the last MSR's desiredMsrSampleTime, to the microsecond."""
+        return self._period_ns
+
+    def robot_gravity(self) -> np.ndarray | None:
+        """The gravity the box adds to addJntTrq at the last MSR [Nm] (its own model)."""
+        return None if self._last is None else self._last.gravity
+
     def write(self, command: TorqueCommand) -> None:
         """Answer the last MSR with ``command`` (see the module docstring)."""
         msr, addr, sock = self._last, self._last_addr, self._sock
@@ -235,10 +294,18 @@ class FriEndpoint:
         if self._answered:
             self._stats["duplicate_writes"] += 1
             return
-        if msr.state == FRI_STATE_CMD and command.mode == CommandMode.TORQUE:
+        if msr.state != FRI_STATE_CMD:
+            self._hold_pose = None
+            cmd = mirror_cmd(msr, self._send_seq)
+        elif command.mode == CommandMode.TORQUE:
+            self._hold_pose = None
             cmd = torque_cmd(msr, command.tau - msr.gravity, self._send_seq)
         else:
-            cmd = mirror_cmd(msr, self._send_seq)
+            if self._hold_pose is None:  # the hold begins: hold the pose measured now
+                self._hold_pose = msr.msr_jnt_pos
+                self._stats["holds"] += 1
+            cmd = hold_cmd(msr, self._hold_pose, self.hold_stiffness, self.hold_damping,
+                           self._send_seq)
         try:
             sock.sendto(encode_cmd(cmd), addr)
         except OSError as e:
