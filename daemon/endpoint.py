@@ -6,8 +6,8 @@
 
 Each endpoint also tells the loop what the robot side is:
 
-- ``period_ns``: the robot's cycle [ns] (FRI: the MSR's desiredMsrSampleTime; Zenoh: the
-  server's, from its t_ns per sequence step; in process: the plant's). The loop times the
+- every JointState carries ``period_ns``, the robot's cycle [ns] (FRI: the MSR's
+  desiredMsrSampleTime; Zenoh: the server's; in process: the plant's). The loop times the
   controller by sequence count x period, never by the robot's timestamps.
 - ``robot_gravity()``: the gravity torque the robot side adds to every command for the last
   state read [Nm] (FRI: the box's model, the MSR's gravity vector), or None when it adds none
@@ -45,8 +45,6 @@ class Endpoint(Protocol):
     def close(self) -> None: ...
     @property
     def stats(self) -> dict[str, int]: ...
-    @property
-    def period_ns(self) -> int: ...
     def robot_gravity(self) -> np.ndarray | None: ...
 
 
@@ -97,7 +95,7 @@ class InprocEndpoint:
         self.tau_ext = tau_ext
         seq = self._seq
         values = dict(seq=seq & 0xFFFF, t_ns=seq * self.dt_ns, q=q, dq=dq, tau_msr=tau_msr,
-                      tau_ext=tau_ext, quality=Quality.PERFECT,
+                      tau_ext=tau_ext, quality=Quality.PERFECT, period_ns=self.dt_ns,
                       state=SessionState.MON if self._stopped_itself() else SessionState.CMD)
         # finite read-only float64 (7,) arrays (what a Plant's measure() hands out) are what
         # JointState's checks would make: skip its copies; anything else gets the checks
@@ -109,11 +107,6 @@ class InprocEndpoint:
     def _stopped_itself(self) -> bool:
         r = self.robot
         return bool(r.stopped and getattr(r, "limit_exceeded", True))
-
-    @property
-    def period_ns(self) -> int:
-        """The robot's cycle [ns]."""
-        return self.dt_ns
 
     def robot_gravity(self) -> np.ndarray | None:
         """None: the in-process robot applies the full torque."""

@@ -9,6 +9,9 @@ session must not end blaming the controller's torque. Per joint i, a state passe
   passed, dt the robot time between the two (lost cycles included)              [rad]
 - speed: |dq| <= speed_factor * dq_max (the speed estimate)                    [rad/s]
 - torque: tau_msr finite and |tau_msr| <= torque_factor * tau_max               [Nm]
+- period (checked by the loop, ``check_period``): the robot's cycle in 1..100 ms and, while
+  commanding, the one the session began with (a box cannot change its cycle in CMD: a
+  different one is a corrupt datagram)                                           [ns]
 
 A state that fails is counted per reason (``counts``) and answered with a hold by the loop; the
 next state that passes is the controller's next tick (its dt spans the rejected ones).
@@ -35,7 +38,7 @@ DEFAULT_STEP_SLACK = 1e-3  # [rad] added to the step bound: noise and float32 ro
 DEFAULT_SPEED_FACTOR = 1.5  # the speed estimate may exceed dq_max by this factor [-]
 DEFAULT_TORQUE_FACTOR = 2.0  # |tau_msr| may exceed tau_max by this factor [-]
 DEFAULT_MAX_IN_ROW = 10  # rejected states in a row that end the session
-REASONS = ("position", "step", "speed", "torque")
+REASONS = ("position", "step", "speed", "torque", "period")
 
 
 @dataclass(frozen=True)
@@ -51,6 +54,9 @@ class Rejection:
 
     def describe(self) -> str:
         """E.g. 'A2 (joint 2) position q = 1e+30 rad outside [-2.194, 2.194] rad'."""
+        if self.reason == "period":
+            return (f"robot period {self.value * 1e-6:.4g} ms outside "
+                    f"[{self.lo * 1e-6:.4g}, {self.hi * 1e-6:.4g}] ms")
         j = self.joint
         who = f"{JOINT_NAMES[j]} (joint {j + 1})"
         unit, field = _UNITS[self.reason]
@@ -138,6 +144,17 @@ class PlausibilityGate:
             return None
         rej = self._why(q, dq, tau, q_prev, dt)
         self.counts[rej.reason] += 1
+        self.in_row += 1
+        self.last = rej
+        return rej
+
+    def check_period(self, period_ns: int, lo_ns: int, hi_ns: int) -> Rejection | None:
+        """None if lo_ns <= period_ns <= hi_ns [ns]; else a counted rejection (as ``check``).
+        Call it before ``check``, which resets the in-row count on a pass."""
+        if lo_ns <= period_ns <= hi_ns:
+            return None
+        rej = Rejection("period", -1, float(period_ns), float(lo_ns), float(hi_ns))
+        self.counts["period"] += 1
         self.in_row += 1
         self.last = rej
         return rej

@@ -10,12 +10,15 @@ HOLD command, as the KUKA box does on a limit) or is clamped by the safety chain
 
 Time is the robot's cycle count, never its timestamps. Each state's elapsed time is
 dt = (sequence delta since the last state the controller saw) x the robot's period
-(``endpoint.period_ns``: FRI's desiredMsrSampleTime, the Zenoh server's or the plant's cycle);
+(``JointState.period_ns``: FRI's desiredMsrSampleTime, the Zenoh server's or the plant's cycle);
 the controller's time is (sequence count since CMD began) x period, so the trajectory starts
 when commanding starts and a lost cycle advances it by one period. A gap of lost cycles is
 integrated once, in one tick of that dt; above ``FILTER_RESTART_CYCLES`` the controller's W/y
-filters restart (its momentum balance would span torques nobody knows). A period outside
-1..100 ms (FRI's range) is refused: the session stops (hold), naming it.
+filters restart (its momentum balance would span torques nobody knows). The period is part of
+the plausibility gate: outside 1..100 ms (FRI's range) commanding does not begin, and while
+commanding a state with another period than the session's is rejected (a box cannot change its
+cycle in CMD: it is a corrupt datagram); ``gate.max_in_row`` in a row stop the session, naming
+the period.
 
 Timestamps are checked for monotonicity only: a state whose ``t_ns`` is not after the last one
 (its sequence number ahead) is rejected like a stale state (HOLD, counted in ``clock_backward``);
@@ -58,7 +61,6 @@ from protocol.robot import N_JOINTS, limits
 ON_LIMIT = ("stop", "clamp")
 MIN_PERIOD_NS = 1_000_000  # the shortest robot cycle served [ns] (FRI: 1 ms)
 MAX_PERIOD_NS = 100_000_000  # the longest [ns] (FRI: 100 ms)
-DEFAULT_PERIOD_NS = 1_000_000  # of an endpoint that states no period_ns [ns]
 FILTER_RESTART_CYCLES = 5  # a gap of more lost cycles restarts the W/y filters
 
 
@@ -127,7 +129,7 @@ class ControlLoop:
         self._max_step_ns = round(max_step_s * 1e9)
         self.gate = gate if gate is not None else PlausibilityGate(limits())
         self._gravity_model = gravity_model
-        # an endpoint that does not say (a test double) adds no gravity and runs at 1 ms
+        # an endpoint that does not say (a test double) adds no gravity
         self._endpoint_gravity: Callable[[], np.ndarray | None] = getattr(
             endpoint, "robot_gravity", lambda: None)
         self._last_t_ns: int | None = None
@@ -218,14 +220,9 @@ class ControlLoop:
         self._last_t_ns = state.t_ns
         if last_t is not None and state.t_ns - last_t > self._max_step_ns * steps:
             s.clock_jumps += 1  # a forward leap: counted; time is the cycle count regardless
-        period = int(getattr(self.endpoint, "period_ns", DEFAULT_PERIOD_NS))
-        s.period_ns = period
-        if not MIN_PERIOD_NS <= period <= MAX_PERIOD_NS:
-            if self._active:
-                self._active = False
-            return self._stop(state, f"robot period {period * 1e-6:.4g} ms outside "
-                                     f"{MIN_PERIOD_NS // 1_000_000}..{MAX_PERIOD_NS // 1_000_000}"
-                                     " ms: refusing to command (hold)")
+        period = state.period_ns
+        if not s.period_ns or not self._active:
+            s.period_ns = period  # the session's period: fixed while commanding
         if state.state != SessionState.CMD or s.stopped:
             if self._active:
                 self._active = False
@@ -234,8 +231,10 @@ class ControlLoop:
             self.flight.record(state, cmd)
             return cmd
         gap = (state.seq - self._ctrl_seq) & 0xFFFF if self._active else 1
-        rejection = self.gate.check(state, self._q_prev if self._active else None, gap * period
-                                    * 1e-9)
+        # the period: in 1..100 ms to begin commanding, then the session's own
+        lo, hi = (s.period_ns, s.period_ns) if self._active else (MIN_PERIOD_NS, MAX_PERIOD_NS)
+        rejection = self.gate.check_period(period, lo, hi) or self.gate.check(
+            state, self._q_prev if self._active else None, gap * period * 1e-9)
         if rejection is not None:  # never reaches the controller
             s.gate = dict(self.gate.counts)
             if self.gate.exhausted:

@@ -210,10 +210,6 @@ class _Session:
     def stats(self) -> dict[str, int]:
         return self.endpoint.stats
 
-    @property
-    def period_ns(self) -> int:
-        return self.endpoint.period_ns
-
     def robot_gravity(self) -> np.ndarray | None:
         return self.endpoint.robot_gravity()
 

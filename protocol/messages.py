@@ -78,7 +78,9 @@ def _enum(kind: type[_E], members: Mapping[int, _E], value: object) -> _E:
 @dataclass(frozen=True)
 class JointState:
     """One measurement. seq: robot's counter; t_ns: robot time [ns]; q [rad]; dq [rad/s];
-    tau_msr: measured joint torque [Nm]; tau_ext: estimated external torque [Nm]."""
+    tau_msr: measured joint torque [Nm]; tau_ext: estimated external torque [Nm];
+    period_ns: the robot's cycle [ns] (a KUKA box: 1..100 ms), what a controller times itself
+    by (sequence count x period), never by t_ns."""
 
     seq: int
     t_ns: int
@@ -88,8 +90,11 @@ class JointState:
     tau_ext: np.ndarray = field(default_factory=lambda: np.zeros(N_JOINTS))
     state: SessionState = SessionState.CMD
     quality: Quality = Quality.PERFECT
+    period_ns: int = 1_000_000
 
     def __post_init__(self) -> None:
+        if type(self.period_ns) is not int:
+            raise ValueError(f"JointState.period_ns: expected int, got {self.period_ns!r}")
         for name in ("q", "dq", "tau_msr", "tau_ext"):
             object.__setattr__(self, name, joint_vector(f"JointState.{name}", getattr(self, name)))
         object.__setattr__(self, "state", _enum(SessionState, SESSION_STATES, self.state))

@@ -45,7 +45,8 @@ _I64_MAX = (1 << 63) - 1
 _MISSING = object()
 _MAX_NDIM = 32
 
-_STATE_FIELDS = ("seq", "t_ns", "q", "dq", "tau_msr", "tau_ext", "state", "quality")
+_STATE_FIELDS = ("seq", "t_ns", "q", "dq", "tau_msr", "tau_ext", "state", "quality",
+                 "period_ns")
 _COMMAND_FIELDS = ("seq", "state_seq", "tau", "mode")
 _STATE_KEYS = frozenset(("v", "type", *_STATE_FIELDS))
 _COMMAND_KEYS = frozenset(("v", "type", *_COMMAND_FIELDS))
@@ -95,6 +96,7 @@ def encode_state(state: JointState) -> bytes:
             "tau_ext": _enc_vec(state.tau_ext),
             "state": int(state.state),
             "quality": int(state.quality),
+            "period_ns": _enc_int("JointState.period_ns", state.period_ns),
         }
     )
 
@@ -248,6 +250,7 @@ def decode_state(data: Buffer) -> JointState:
         tau_ext=tau_ext,
         state=_dec_enum(obj, w, "state", SESSION_STATES),
         quality=_dec_enum(obj, w, "quality", QUALITIES),
+        period_ns=_dec_int(obj, w, "period_ns"),
     )
 
 

@@ -185,7 +185,8 @@ def main(args: argparse.Namespace) -> int:
         }
         if remote is None:
             frontend = ZenohFrontend(session, plant, link, robot=args.robot,
-                                     hold_after=args.hold_after)
+                                     hold_after=args.hold_after,
+                                     period_ns=args.cycle_ms * 1_000_000)
         else:
             try:
                 frontend = FriFrontend(plant, link, remote=remote, bind_port=args.bind,

@@ -96,7 +96,7 @@ class TruthPublisher:
 
 class ZenohFrontend:
     """The Zenoh wire and its session logic (module docstring). hold_after: consecutive missing
-    cycles before the hold (>= 1)."""
+    cycles before the hold (>= 1); period_ns: the server's cycle [ns], sent in every state."""
 
     name = "zenoh"
 
@@ -108,9 +108,11 @@ class ZenohFrontend:
         *,
         robot: str = keys.DEFAULT_ROBOT,
         hold_after: int = 2,
+        period_ns: int = TICK_NS,
     ) -> None:
         if hold_after < 1:
             raise ValueError(f"hold_after: must be >= 1, got {hold_after}")
+        self.period_ns = period_ns  # the cycle each JointState reports
         self.plant = plant
         self.link = link
         self.hold_after = hold_after
@@ -175,6 +177,7 @@ class ZenohFrontend:
             tau_ext=tau_ext,
             state=self.state,
             quality=self.link.quality,
+            period_ns=self.period_ns,
         )
         self._payload = encode_state(state)
 

@@ -3,6 +3,8 @@ session lifecycle (HOLD outside CMD, clean re-entry), stale states, the watchdog
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -205,12 +207,16 @@ def test_a_short_gap_is_integrated_without_restarting_the_filters() -> None:
 
 
 class PeriodEndpoint(ListEndpoint):
-    """A robot with its own cycle (and optionally the gravity it adds)."""
+    """A robot with its own cycle (in every state it sends) and optionally the gravity it adds."""
 
     def __init__(self, states, period_ns, gravity=None) -> None:
         super().__init__(states)
         self.period_ns = period_ns
         self.gravity = gravity
+
+    def read(self, timeout_s):
+        state = super().read(timeout_s)
+        return None if state is None else dataclasses.replace(state, period_ns=self.period_ns)
 
     def robot_gravity(self):
         return self.gravity
@@ -243,11 +249,29 @@ def test_a_day_old_float32_clock_does_not_make_a_staircase() -> None:
 @pytest.mark.parametrize("period_ns", [500_000, 200_000_000, 0])
 def test_a_period_outside_1_to_100_ms_is_refused(period_ns) -> None:
     ctrl = StubController()
-    ep = PeriodEndpoint([_at(k, (k + 1) * 1_000_000) for k in range(3)], period_ns)
+    ep = PeriodEndpoint([_at(k, (k + 1) * 1_000_000) for k in range(12)], period_ns)
     loop = ControlLoop(ep, ctrl)
     s = loop.run()
-    assert s.stopped and "period" in s.reason and "1..100 ms" in s.reason
+    assert s.stopped and "robot period" in s.reason and "[1, 100] ms" in s.reason
     assert ctrl.times == [] and all(c.mode == CommandMode.HOLD for c in ep.sent)
+    assert s.gate["period"] == 10
+
+
+def test_a_state_with_another_period_while_commanding_is_rejected() -> None:
+    """One corrupt datagram claiming another cycle: held, counted, the session goes on."""
+
+    class Switching(PeriodEndpoint):
+        def read(self, timeout_s):
+            self.period_ns = 7_000_000 if len(self.sent) == 2 else 1_000_000
+            return super().read(timeout_s)
+
+    ctrl = StubController()
+    ep = Switching([_at(k, k * 1_000_000) for k in range(5)], 1_000_000)
+    loop = ControlLoop(ep, ctrl)
+    s = loop.run(max_ticks=5)
+    assert s.gate["period"] == 1 and not s.stopped
+    assert ep.sent[2].mode == CommandMode.HOLD and ep.sent[3].mode == CommandMode.TORQUE
+    assert ctrl.times == pytest.approx([0.0, 1e-3, 3e-3, 4e-3])
 
 
 def _bad(seq: int) -> JointState:

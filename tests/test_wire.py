@@ -39,6 +39,7 @@ states = st.builds(
     tau_ext=vectors,
     state=st.sampled_from(SessionState),
     quality=st.sampled_from(Quality),
+    period_ns=int64s,
 )
 commands = st.builds(
     TorqueCommand,
@@ -75,7 +76,8 @@ def repack(obj: object) -> bytes:
 
 
 def assert_states_equal(a: JointState, b: JointState) -> None:
-    assert (a.seq, a.t_ns, a.state, a.quality) == (b.seq, b.t_ns, b.state, b.quality)
+    assert (a.seq, a.t_ns, a.state, a.quality, a.period_ns) == (
+        b.seq, b.t_ns, b.state, b.quality, b.period_ns)
     for name in ("q", "dq", "tau_msr", "tau_ext"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
 
@@ -446,10 +448,10 @@ def test_trusted_builds_without_copies_and_refuses_a_missing_field() -> None:
     q = np.zeros(7)
     q.setflags(write=False)
     s = trusted(JointState, seq=1, t_ns=2, q=q, dq=q, tau_msr=q, tau_ext=q,
-                state=SessionState.CMD, quality=Quality.OK)
-    assert s.q is q and s.quality == Quality.OK and s.t == 2e-9
+                state=SessionState.CMD, quality=Quality.OK, period_ns=2_000_000)
+    assert s.q is q and s.quality == Quality.OK and s.t == 2e-9 and s.period_ns == 2_000_000
     with pytest.raises(TypeError, match=r"missing \['quality'\]"):
         trusted(JointState, seq=1, t_ns=2, q=q, dq=q, tau_msr=q, tau_ext=q,
-                state=SessionState.CMD)
+                state=SessionState.CMD, period_ns=1_000_000)
     with pytest.raises(TypeError, match=r"unknown \['extra'\]"):
         trusted(TorqueCommand, seq=1, state_seq=1, tau=q, mode=CommandMode.TORQUE, extra=0)

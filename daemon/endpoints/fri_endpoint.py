@@ -12,8 +12,8 @@ MSR -> JointState: seq = sendSeqCount; t_ns = timestamp rounded to ns, made stri
 desiredMsrSampleTime, reset on a sequence gap: ``gaps``); tau_msr = msrJntTrq;
 tau_ext = estExtJntTrq; state, quality as the MSR's.
 
-Robot side: ``period_ns`` is desiredMsrSampleTime (rounded to the microsecond; the loop refuses
-one outside 1..100 ms); ``robot_gravity()`` the last MSR's gravity vector, which the box adds to
+Robot side: each JointState's ``period_ns`` is the MSR's desiredMsrSampleTime (rounded to the
+microsecond; the loop's gate refuses one outside 1..100 ms, or one that changes in CMD); ``robot_gravity()`` the last MSR's gravity vector, which the box adds to
 every addJntTrq. A position outside the joint range (plus the gate's margin) or a step the speed
 limit does not allow is kept out of the velocity estimator (``implausible``): the loop's
 plausibility gate rejects that state, and the estimate is not poisoned for the states after it.
@@ -117,7 +117,9 @@ class FriEndpoint:
         self._step_rate = DEFAULT_STEP_FACTOR * lim.dq_max
         self._fed_q: np.ndarray | None = None  # last position fed to the velocity estimator
         self._fed_seq = 0
-        self._period_ns = round(DT * 1e9)
+        self._period_ns = round(DT * 1e9)  # the last MSR's desiredMsrSampleTime [ns]
+        self._est_period_ns = round(DT * 1e9)  # the estimator's period [ns]
+        self._pending_period_ns: int | None = None
         self.host = host
         self.port = port
         self._peer_option = peer
@@ -190,11 +192,20 @@ class FriEndpoint:
     def _ingest(self, msr: FriMsr) -> np.ndarray:
         """Feed one accepted MSR to the velocity estimator (unless its position is implausible);
         the estimate [rad/s]."""
-        period = msr.desired_msr_sample_time
-        self._period_ns = round(period * 1e6) * 1000  # the loop refuses one outside 1..100 ms
-        period = round(period, 6) if 0.0 < period <= MAX_PERIOD_S else DT
-        self.velocity.set_period(period)
+        raw = msr.desired_msr_sample_time
+        # what the loop sees for this state (its gate refuses one outside 1..100 ms, or one that
+        # differs from the session's); the estimator adopts a new period only when two MSRs in
+        # a row carry it (one corrupt datagram must not reset it)
+        self._period_ns = period_ns = round(raw * 1e6) * 1000
         self._stats["states"] += 1
+        if period_ns != self._est_period_ns:
+            seen, self._pending_period_ns = self._pending_period_ns, period_ns
+            if seen != period_ns or not 0.0 < raw <= MAX_PERIOD_S:
+                self._stats["implausible"] += 1
+                return self.velocity.estimate
+            self._est_period_ns = period_ns
+            self.velocity.set_period(round(period_ns * 1e-9, 9))
+        period = round(self._est_period_ns * 1e-9, 9)
         q = msr.msr_jnt_pos
         prev = self._fed_q
         steps = (msr.send_seq - self._fed_seq) & 0xFFFF
@@ -265,6 +276,7 @@ class FriEndpoint:
             tau_ext=msr.est_ext_jnt_trq,
             state=SESSION_STATES[msr.state],
             quality=QUALITIES[msr.quality],
+            period_ns=self._period_ns,
         )
 
     # --- CMD out ---------------------------------------------------------------------------
@@ -273,11 +285,6 @@ class FriEndpoint:
     def last_msr(self) -> FriMsr | None:
         """The last MSR returned by ``read``."""
         return self._last
-
-    @property
-    def period_ns(self) -> int:
-        """The box's cycle [ns]: the last MSR's desiredMsrSampleTime, to the microsecond."""
-        return self._period_ns
 
     def robot_gravity(self) -> np.ndarray | None:
         """The gravity the box adds to addJntTrq at the last MSR [Nm] (its own model)."""

@@ -6,9 +6,8 @@ One session (peer mode, connecting to the server's locator, multicast scouting o
 a one-slot mailbox (newest wins); ``read`` takes it from there. The command publisher and the
 liveliness token ``eava/<robot>/alive/daemon`` are declared once, in ``open``.
 
-Robot side: the server applies the full torque (``robot_gravity()`` is None); its cycle
-(``period_ns``) is the t_ns advance per sequence step between consecutive states read (the
-server's t_ns is its plant time in integer ns), 1 ms until two have been read.
+Robot side: the server applies the full torque (``robot_gravity()`` is None); its cycle is in
+every state (``period_ns``).
 
 Stats: states (decoded), commands (published), malformed (payloads that failed to decode,
 dropped), overwritten (states replaced in the mailbox before ``read`` took them).
@@ -26,7 +25,6 @@ import zenoh
 from daemon.errors import EndpointError
 from protocol import keys, wire
 from protocol.messages import JointState, TorqueCommand
-from protocol.robot import DT
 
 log = logging.getLogger(__name__)
 
@@ -52,8 +50,6 @@ class ZenohEndpoint:
         self._publisher: Any = None
         self._token: Any = None
         self._stats = {"states": 0, "commands": 0, "malformed": 0, "overwritten": 0}
-        self._period_ns = round(DT * 1e9)
-        self._prev: tuple[int, int] | None = None  # (seq, t_ns) of the last state read
 
     # --- lifecycle -------------------------------------------------------------------------
 
@@ -121,19 +117,7 @@ class ZenohEndpoint:
             if self._slot is None and not self._closed:
                 self._cond.wait(timeout_s)
             state, self._slot = self._slot, None
-        if state is not None:
-            prev = self._prev
-            if prev is not None:
-                steps, dt_ns = state.seq - prev[0], state.t_ns - prev[1]
-                if steps > 0 and dt_ns > 0 and dt_ns % steps == 0:
-                    self._period_ns = dt_ns // steps
-            self._prev = (state.seq, state.t_ns)
         return state
-
-    @property
-    def period_ns(self) -> int:
-        """The server's cycle [ns] (module docstring)."""
-        return self._period_ns
 
     def robot_gravity(self) -> np.ndarray | None:
         """None: the robot server applies the full torque."""
