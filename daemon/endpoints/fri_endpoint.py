@@ -13,9 +13,10 @@ desiredMsrSampleTime, reset on a sequence gap: ``gaps``); tau_msr = msrJntTrq;
 tau_ext = estExtJntTrq; state, quality as the MSR's.
 
 Robot side: each JointState's ``period_ns`` is the MSR's desiredMsrSampleTime (rounded to the
-microsecond; the loop's gate refuses one outside 1..100 ms, or one that changes in CMD); ``robot_gravity()`` the last MSR's gravity vector, which the box adds to
-every addJntTrq. A position outside the joint range (plus the gate's margin) or a step the speed
-limit does not allow is kept out of the velocity estimator (``implausible``): the loop's
+microsecond; the loop's gate refuses one outside 1..100 ms, or one that changes in CMD);
+``robot_gravity()`` is the last MSR's gravity vector, which the box adds to every addJntTrq.
+A position outside the joint range (plus the gate's margin) or a step the speed limit does not
+allow is kept out of the velocity estimator (``implausible``): the loop's
 plausibility gate rejects that state, and the estimate is not poisoned for the states after it.
 
 ``write`` answers the last MSR, once (a second write for it is dropped: ``duplicate_writes``):
