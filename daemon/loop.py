@@ -7,6 +7,10 @@ is a counted fault; after ``watchdog_limit`` consecutive faults the loop ends wi
 keeps the controller reset, so that entering CMD starts from a clean state without a torque jump.
 A controller torque above the robot's limits either stops the session (``on_limit="stop"``: a
 HOLD command, as the KUKA box does on a limit) or is clamped by the safety chain (``"clamp"``).
+A non-finite controller torque is no limit: it cannot be clamped. With "stop" it stops the
+session at once; with "clamp" the chain's fallback (gravity kept, damped) answers it, and
+``gate.max_in_row`` of them in a row stop the session (the controller's state is broken: NaN
+stays in its filters and its estimate), naming the joint.
 
 Time is the robot's cycle count, never its timestamps. Each state's elapsed time is
 dt = (sequence delta since the last state the controller saw) x the robot's period
@@ -56,7 +60,7 @@ from daemon.safety import SafetyChain
 from daemon.timing import TickStats
 from daemon.trace import TraceRecorder
 from protocol.messages import CommandMode, JointState, SessionState, TorqueCommand
-from protocol.robot import N_JOINTS, limits
+from protocol.robot import JOINT_NAMES, N_JOINTS, limits
 
 ON_LIMIT = ("stop", "clamp")
 MIN_PERIOD_NS = 1_000_000  # the shortest robot cycle served [ns] (FRI: 1 ms)
@@ -145,6 +149,7 @@ class ControlLoop:
         self._ctrl_seq = 0  # sequence number of the last state the controller saw
         self._q_prev: np.ndarray | None = None  # its q (the gate's step reference)
         self._answer_ns = 0
+        self._nonfinite_in_row = 0
         self._applied = np.zeros(N_JOINTS)
         self._zero = np.zeros(N_JOINTS)
         self._work = np.zeros(N_JOINTS)
@@ -274,9 +279,19 @@ class ControlLoop:
         over = not w.max() <= 0.0  # also True for NaN (max propagates it)
         if over:
             s.limit_exceeded = True
-            if self.on_limit == "stop":
+            bad = ~np.isfinite(tau)
+            if bad.any():  # not a limit: a broken controller (NaN does not clamp)
+                self._nonfinite_in_row += 1
+                if self.on_limit == "stop" or self._nonfinite_in_row >= self.gate.max_in_row:
+                    j = int(np.argmax(bad))
+                    return self._stop(state, f"controller torque not finite on {JOINT_NAMES[j]} "
+                                             f"(joint {j + 1}) for {self._nonfinite_in_row} "
+                                             "tick(s): stopped (hold)")
+            elif self.on_limit == "stop":
                 return self._stop(state, "controller torque above the robot's limits: stopped "
                                          "(hold)")
+        else:
+            self._nonfinite_in_row = 0
         safe = self.safety.apply(tau, state.q, state.dq, g, dt)
         self._applied[:] = safe
         cmd = TorqueCommand(seq=self._seq, state_seq=state.seq, tau=safe, mode=CommandMode.TORQUE)

@@ -84,6 +84,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gate-max-in-row", type=int, default=DEFAULT_MAX_IN_ROW, metavar="N",
                    help="implausible states in a row that stop the session "
                         f"(default {DEFAULT_MAX_IN_ROW})")
+    p.add_argument("--drill", default=None, metavar="nonfinite-torque:T",
+                   help="safety drill: the controller's torque is NaN from controller time T [s] "
+                        "on (the chain's fallback, then a stop and hold)")
     p.add_argument("--rate-limit", type=float, default=DEFAULT_RATE, metavar="NM_PER_S",
                    help=f"torque rate limit [Nm/s] (default {DEFAULT_RATE:g}; experiments: 1e6)")
     p.add_argument("--rerun", default="off", metavar="off|spawn|connect:URL|save:FILE.rrd")
@@ -155,6 +158,10 @@ def make_plan(args: argparse.Namespace) -> Plan:
         raise ConfigError("max-ticks", f"must be >= 1, got {args.max_ticks}")
     if not (math.isfinite(args.rate_limit) and args.rate_limit > 0):
         raise ConfigError("rate-limit", f"must be a rate > 0 [Nm/s], got {args.rate_limit!r}")
+    if args.drill is not None:
+        from daemon.drill import parse_drill
+
+        parse_drill(args.drill)
     if args.gate_max_in_row < 1:
         raise ConfigError("gate-max-in-row", f"must be >= 1, got {args.gate_max_in_row}")
     if args.watchdog_limit < 1:
@@ -344,6 +351,11 @@ def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: li
                 # the daemon cannot import dashboards: the blueprint comes as a saved .rbl file
                 telemetry = Telemetry(args.rerun, blueprint_file=args.blueprint)
             from daemon.gate import PlausibilityGate
+
+            if args.drill is not None:
+                from daemon.drill import NonfiniteTorqueDrill, parse_drill
+
+                controller = NonfiniteTorqueDrill(controller, parse_drill(args.drill)[1])
 
             loop = ControlLoop(session, controller, safety, watchdog_s=args.watchdog,
                                watchdog_limit=args.watchdog_limit, trace=trace,

@@ -373,3 +373,13 @@ def test_an_error_ending_the_loop_finalizes_it() -> None:
     with pytest.raises(WatchdogTimeout):
         loop.run()
     assert loop.lifecycle.state.value == "finalized"
+
+
+def test_a_controller_stuck_on_non_finite_torque_stops_even_with_clamp() -> None:
+    ctrl = StubController()
+    ctrl.out = np.array([0.0, 0.0, np.inf, 0.0, 0.0, 0.0, 0.0])
+    ep = ListEndpoint([_state(k) for k in range(15)])
+    loop = ControlLoop(ep, ctrl, on_limit="clamp")
+    s = loop.run()
+    assert s.stopped and "not finite on E1 (joint 3)" in s.reason
+    assert s.commanded == 9 and ep.sent[-1].mode == CommandMode.HOLD
