@@ -84,6 +84,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gate-max-in-row", type=int, default=DEFAULT_MAX_IN_ROW, metavar="N",
                    help="implausible states in a row that stop the session "
                         f"(default {DEFAULT_MAX_IN_ROW})")
+    p.add_argument("--hold-after-stop", type=float, default=0.0, metavar="S",
+                   help="after a stop (limit, gate, non-finite torque) keep answering HOLD for S "
+                        "seconds of robot time before exiting (default 0: exit at once; the box "
+                        "then falls back and holds by itself)")
     p.add_argument("--drill", default=None, metavar="nonfinite-torque:T",
                    help="safety drill: the controller's torque is NaN from controller time T [s] "
                         "on (the chain's fallback, then a stop and hold)")
@@ -153,7 +157,7 @@ def make_plan(args: argparse.Namespace) -> Plan:
         raise ConfigError("duration", f"must be > 0 [s], got {duration!r}")
     duration_ns = None if duration is None or math.isinf(duration) else round(duration * 1e9)
     # trace rows: at most one per 1 ms cycle of the duration (fewer at longer cycles)
-    n_cmd = None if duration_ns is None else max(1, round(duration / cfg.dt))
+    n_cmd = None if duration_ns is None else max(1, round(duration_ns * 1e-9 / cfg.dt))
     if args.max_ticks is not None and args.max_ticks < 1:
         raise ConfigError("max-ticks", f"must be >= 1, got {args.max_ticks}")
     if not (math.isfinite(args.rate_limit) and args.rate_limit > 0):
@@ -162,6 +166,9 @@ def make_plan(args: argparse.Namespace) -> Plan:
         from daemon.drill import parse_drill
 
         parse_drill(args.drill)
+    if not (math.isfinite(args.hold_after_stop) and args.hold_after_stop >= 0):
+        raise ConfigError("hold-after-stop",
+                          f"must be a time >= 0 [s], got {args.hold_after_stop!r}")
     if args.gate_max_in_row < 1:
         raise ConfigError("gate-max-in-row", f"must be >= 1, got {args.gate_max_in_row}")
     if args.watchdog_limit < 1:
@@ -311,7 +318,7 @@ def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: li
     else:
         policy = RealtimePolicy("ignore", cpu=args.cpu, gc="freeze")
     nominal = NominalModel()
-    controller = None
+    controller: Any = None  # an AdaptiveController (or a drill around one)
     if plan.task is not None:
         controller = AdaptiveController(plan.cfg, plan.task.trajectory, nominal=nominal)
     trace = TraceRecorder(plan.trace_capacity) if args.trace is not None else None
@@ -436,6 +443,18 @@ def _serve(args: argparse.Namespace, plan: Plan, loop: Any, session: _Session,
     if why:
         return why[0], EXIT_OK, True
     if s.stopped:
+        if args.hold_after_stop > 0:  # keep the arm held by our HOLD, not the box's fallback
+            held_ns = [0]
+
+            def held_long_enough() -> bool:
+                held_ns[0] += s.period_ns or 1_000_000
+                return stop.is_set() or held_ns[0] > args.hold_after_stop * 1e9
+
+            try:
+                loop.run(until=held_long_enough, stop_when_stopped=False)
+            except LoopError as e:
+                loop.error = e
+                return f"{s.reason}; then: {e.message}", EXIT_LINK, False
         return s.reason, EXIT_OK, True
     if plan.max_ticks is not None and s.ticks >= plan.max_ticks:
         return "max ticks reached", EXIT_OK, True

@@ -85,10 +85,11 @@ def run_over_transport(
     timeout_s: float | None = None,
     cycle_ms: int = 1,
     sim_extra: tuple[str, ...] = (),
+    daemon_extra: tuple[str, ...] = (),
 ) -> RunResult:
     """Run ``exp`` with the server and the daemon as separate processes over ``transport``;
-    cycle_ms: the robot's cycle [ms]; sim_extra: more ``eava sim`` arguments (e.g.
-    ``--timestamp-start``)."""
+    cycle_ms: the robot's cycle [ms]; sim_extra, daemon_extra: more ``eava sim`` and
+    ``eava daemon`` arguments (e.g. ``--timestamp-start``, ``--drill``)."""
     if transport not in ("zenoh", "fri"):
         raise ValueError(f"transport: must be 'zenoh' or 'fri' here, got {transport!r}")
     if exp.source is None:
@@ -109,6 +110,7 @@ def run_over_transport(
               "--rerun", rerun]
     if a is not None:
         d_args += ["--a", f"{a}"]
+    d_args += list(daemon_extra)
     if rerun != "off":  # the daemon cannot import dashboards: hand it the blueprint as a file
         from dashboards.blueprint import save as save_blueprint
 
@@ -167,7 +169,7 @@ def run_over_transport(
     m.update(violation=stats.get("violation") or (summary.get("reason") if summary.get("stopped")
              else None), ideal=bool(ideal), seed=int(seed), wall_s=wall, transport=transport,
              daemon=summary, server=stats, ticks_expected=int(round(total / (cycle_ms * DT))),
-             cycle_ms=int(cycle_ms))
+             cycle_ms=int(cycle_ms), sim_trace=str(sim_trace))
     if out is not None:
         write_run(out, trace, m)
     return RunResult(trace=trace, metrics=m, out_dir=out, wall_s=wall)

@@ -22,6 +22,7 @@ import select
 import socket
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,6 +54,9 @@ class UdpRelay:
                  to_box: Impairment = Impairment(), seed: int = 0) -> None:
         self.daemon = daemon
         self.imp = {"to_daemon": to_daemon, "to_box": to_box}
+        # a datagram rewriter per direction (applied before the impairments), e.g. a fake box bug
+        self.rewrite: dict[str, Callable[[bytes], bytes] | None] = {
+            "to_daemon": None, "to_box": None}
         self.rng = np.random.default_rng(seed)
         self.counts = {k: 0 for k in ("received", "forwarded", "dropped", "truncated", "corrupted",
                                       "duplicated", "delayed", "reordered")}
@@ -109,6 +113,9 @@ class UdpRelay:
     def _impair(self, direction: str, sock: socket.socket, to: Address, data: bytes) -> None:
         imp, rng = self.imp[direction], self.rng
         self._count("received")
+        rewrite = self.rewrite[direction]
+        if rewrite is not None:
+            data = rewrite(data)
         if rng.random() < imp.drop:
             self._count("dropped")
             return

@@ -24,9 +24,9 @@ plausibility gate rejects that state, and the estimate is not poisoned for the s
 - CMD and a TORQUE command: ``torque_cmd`` with addJntTrq = tau - gravity (the box adds its own
   gravity model to addJntTrq; the controller's tau is the full torque), zero stiffness and
   damping, jntPos = cmdJntPos + cmdJntPosFriOffset;
-- CMD and a HOLD command: ``hold_cmd``, the box's joint impedance at the pose measured when the
-  hold began, ``hold_stiffness`` [Nm/rad] and ``hold_damping`` (normalized), zero addJntTrq: the
-  arm held where it is, gravity compensated (the box's model) and damped. The flags are those of
+- CMD and a HOLD command: ``hold_cmd``, the box's joint impedance at the last plausible pose
+  measured when the hold began, ``hold_stiffness`` [Nm/rad] and ``hold_damping`` (normalized),
+  zero addJntTrq: the arm held where it is, gravity compensated (the box's model) and damped. The flags are those of
   torque mode, so the box (which lets cmdFlags change only in MON) accepts the switch;
 - MON, OFF: ``mirror_cmd`` (jntPos = cmdJntPos + cmdJntPosFriOffset, zero torque): the box holds.
 
@@ -309,8 +309,10 @@ class FriEndpoint:
             self._hold_pose = None
             cmd = torque_cmd(msr, command.tau - msr.gravity, self._send_seq)
         else:
-            if self._hold_pose is None:  # the hold begins: hold the pose measured now
-                self._hold_pose = msr.msr_jnt_pos
+            if self._hold_pose is None:  # the hold begins: hold the last plausible pose
+                fed = self._fed_q  # (not this MSR's, which may be the implausible one)
+                self._hold_pose = (fed if fed is not None
+                                   else msr.cmd_jnt_pos + msr.cmd_jnt_pos_fri_offset)
                 self._stats["holds"] += 1
             cmd = hold_cmd(msr, self._hold_pose, self.hold_stiffness, self.hold_damping,
                            self._send_seq)
