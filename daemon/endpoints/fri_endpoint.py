@@ -27,7 +27,8 @@ plausibility gate rejects that state, and the estimate is not poisoned for the s
 - CMD and a HOLD command: ``hold_cmd``, the box's joint impedance at the last plausible pose
   measured when the hold began, ``hold_stiffness`` [Nm/rad] and ``hold_damping`` (normalized),
   zero addJntTrq: the arm held where it is, gravity compensated (the box's model) and damped.
-  The flags are those of torque mode, so the box (which lets cmdFlags change only in MON) accepts the switch;
+  The flags are those of torque mode, so the box (which lets cmdFlags change only in MON)
+  accepts the switch;
 - MON, OFF: ``mirror_cmd`` (jntPos = cmdJntPos + cmdJntPosFriOffset, zero torque): the box holds.
 
 Our sendSeqCount increments per packet (16-bit wrap); reflSeqCount echoes the MSR's.
