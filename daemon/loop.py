@@ -199,6 +199,13 @@ class ControlLoop:
             self._gravity_model = NominalModel()
         return self._gravity_model.gravity(q)
 
+    def _held(self, state: JointState) -> TorqueCommand:
+        """The HOLD answering ``state`` while not commanding it (counted, recorded)."""
+        self.summary.held += 1
+        cmd = self._hold(state)
+        self.flight.record(state, cmd)
+        return cmd
+
     def _stop(self, state: JointState, reason: str) -> TorqueCommand:
         """End commanding with ``reason``; the HOLD answering ``state``."""
         s = self.summary
@@ -231,10 +238,7 @@ class ControlLoop:
         if state.state != SessionState.CMD or s.stopped:
             if self._active:
                 self._active = False
-            s.held += 1
-            cmd = self._hold(state)
-            self.flight.record(state, cmd)
-            return cmd
+            return self._held(state)
         gap = (state.seq - self._ctrl_seq) & 0xFFFF if self._active else 1
         # the period: in 1..100 ms to begin commanding, then the session's own
         lo, hi = (s.period_ns, s.period_ns) if self._active else (MIN_PERIOD_NS, MAX_PERIOD_NS)
@@ -246,14 +250,11 @@ class ControlLoop:
                 return self._stop(state, f"plausibility gate: {self.gate.in_row} states in a "
                                          f"row rejected, the last: {rejection.describe()}: "
                                          "stopped (hold)")
-            s.held += 1
-            cmd = self._hold(state)
-            self.flight.record(state, cmd)
-            return cmd
+            return self._held(state)
         ctrl = self.controller
+        g = self._robot_gravity(state.q)
         if not self._active:  # entering CMD: clean controller state, its clock from 0
             ctrl.reset()
-            g = self._robot_gravity(state.q)
             # the rate limiter ramps tau_add from what the robot applies now above its gravity
             # (on the KUKA box: its hold, about 0), not from zero total torque
             self.safety.reset(np.clip(state.tau_msr - g, -self._tau_max, self._tau_max))
@@ -265,7 +266,6 @@ class ControlLoop:
             if gap > FILTER_RESTART_CYCLES:
                 ctrl.restart_filters()
                 s.filter_restarts += 1
-            g = self._robot_gravity(state.q)
         self._ctrl_seq = state.seq
         self._q_prev = state.q
         dt = gap * period * 1e-9

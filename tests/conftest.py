@@ -1,4 +1,4 @@
-"""Shared fixtures: the nominal model and a seeded random generator."""
+"""Shared fixtures: the nominal model, a seeded random generator, and experiment 1 over FRI."""
 
 from __future__ import annotations
 
@@ -20,3 +20,13 @@ def nominal() -> NominalModel:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+@pytest.fixture(scope="session")
+def exp1_over_fri():
+    """Experiment 1, CA+eAVA, 10 s over FRI 1.x in lockstep at the 1 ms cycle (real processes);
+    shared by the transport and the real-robot tests, which compare other runs with it."""
+    from experiments.config import load
+    from experiments.transport import run_over_transport
+
+    return run_over_transport(load("exp1"), "ca-eava", "fri", duration=10.0)

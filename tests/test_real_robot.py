@@ -57,8 +57,8 @@ def _max_dev(trace: Path, t0: float, t1: float) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def fri_1ms():
-    return run_over_transport(load("exp1"), "ca-eava", "fri", duration=10.0).metrics
+def fri_1ms(exp1_over_fri):
+    return exp1_over_fri.metrics
 
 
 @pytest.mark.parametrize("cycle_ms", [2, 5])
@@ -69,9 +69,7 @@ def test_exp1_over_fri_at_a_longer_box_cycle_converges_as_at_1_ms(fri_1ms, cycle
     assert m["daemon"]["period_ms"] == cycle_ms
     assert m["final_q_err"] <= 2.0 * fri_1ms["final_q_err"] + 5e-3, (m["final_q_err"],
                                                                      fri_1ms["final_q_err"])
-    m7_true = 1.37 + 0.0698888  # payload + the flange link
-    assert m["mass_err_final"] < 0.15, m["mass_err_final"]  # |m_hat_7 - 1.44 kg|
-    assert abs(m7_true - 1.44) < 0.01
+    assert m["mass_err_final"] < 0.15, m["mass_err_final"]  # |m_hat_7 - m_7|, m_7 = 1.44 kg
 
 
 def test_a_day_old_box_clock_advances_the_trace_one_period_per_tick() -> None:

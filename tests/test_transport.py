@@ -27,8 +27,9 @@ def zenoh_run():
 
 
 @pytest.fixture(scope="module")
-def fri_run():
-    return run_over_transport(load("exp1"), "ca-eava", "fri", duration=DURATION)
+def fri_run(exp1_over_fri):
+    assert len(exp1_over_fri.trace["t"]) == int(DURATION * 1000)
+    return exp1_over_fri
 
 
 def _converged(m: dict) -> None:
