@@ -1,9 +1,10 @@
 """Safety drills: a controller fault on purpose, to see the safety chain answer it on the robot.
 
 ``eava daemon --drill nonfinite-torque:T`` replaces the controller's torque by NaN from controller
-time T [s] on (the controller itself keeps running). The loop answers with the chain's fallback
-(the robot's gravity kept, damped), then stops and holds (``daemon.loop``). Only for tests and
-commissioning; nothing enables it by default.
+time T [s] on (the controller itself keeps running). With ``--on-limit stop`` the loop stops and
+holds at once; with ``clamp`` it answers with the chain's fallback (the robot's gravity kept,
+damped) and stops and holds after ``--gate-max-in-row`` of them in a row (``daemon.loop``).
+Only for tests and commissioning; nothing enables it by default.
 """
 
 from __future__ import annotations

@@ -9,6 +9,10 @@ session must not end blaming the controller's torque. Per joint i, a state passe
   passed, dt the robot time between the two (lost cycles included)              [rad]
 - speed: |dq| <= speed_factor * dq_max (the speed estimate)                    [rad/s]
 - torque: tau_msr finite and |tau_msr| <= torque_factor * tau_max               [Nm]
+- gravity: the gravity the robot says it adds (the MSR's), |g| <= torque_factor * tau_max [Nm]
+- sequence (checked by the loop, ``check_sequence``): a sequence number far ahead (more than
+  ``max_gap`` cycles) of what the robot's clock has advanced (less than half of it) is a
+  corrupt counter, not lost cycles
 - period (checked by the loop, ``check_period``): the robot's cycle in 1..100 ms and, while
   commanding, the one the session began with (a box cannot change its cycle in CMD: a
   different one is a corrupt datagram)                                           [ns]
@@ -18,8 +22,8 @@ next state that passes is the controller's next tick (its dt spans the rejected 
 ``max_in_row`` rejections in a row end the session; the reason names the joint, the field and
 the value (``PlausibilityGate.describe``).
 
-``positions_plausible`` is the position part alone (range and step), for an endpoint that must
-keep an absurd position out of its velocity estimator before the gate runs.
+``PositionCheck`` is the position part alone (range and step), for an endpoint that must keep an
+absurd position out of its velocity estimator before the gate runs.
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ DEFAULT_STEP_SLACK = 1e-3  # [rad] added to the step bound: noise and float32 ro
 DEFAULT_SPEED_FACTOR = 1.5  # the speed estimate may exceed dq_max by this factor [-]
 DEFAULT_TORQUE_FACTOR = 2.0  # |tau_msr| may exceed tau_max by this factor [-]
 DEFAULT_MAX_IN_ROW = 10  # rejected states in a row that end the session
-REASONS = ("position", "step", "speed", "torque", "period")
+REASONS = ("position", "step", "speed", "torque", "gravity", "period", "sequence")
 
 
 @dataclass(frozen=True)
@@ -54,6 +58,9 @@ class Rejection:
 
     def describe(self) -> str:
         """E.g. 'A2 (joint 2) position q = 1e+30 rad outside [-2.194, 2.194] rad'."""
+        if self.reason == "sequence":
+            return (f"sequence number {self.value:.0f} cycles ahead while the robot's clock "
+                    f"advanced {self.hi * 1e-6:.4g} ms")
         if self.reason == "period":
             return (f"robot period {self.value * 1e-6:.4g} ms outside "
                     f"[{self.lo * 1e-6:.4g}, {self.hi * 1e-6:.4g}] ms")
@@ -67,20 +74,36 @@ class Rejection:
 
 
 _UNITS = {"position": ("rad", "q"), "step": ("rad", "|q - q_prev|"), "speed": ("rad/s", "|dq|"),
-          "torque": ("Nm", "|tau_msr|")}
+          "torque": ("Nm", "|tau_msr|"), "gravity": ("Nm", "|g_robot|")}
 
 
-def positions_plausible(
-    q: np.ndarray, q_prev: np.ndarray | None, dt: float, lo: np.ndarray, hi: np.ndarray,
-    step_max_rate: np.ndarray, step_slack: float = DEFAULT_STEP_SLACK,
-) -> bool:
-    """Range and step check of q [rad] against q_prev [rad] (None: no step check) over dt [s]:
-    lo <= q <= hi and |q - q_prev| <= step_max_rate * dt + step_slack. False for NaN."""
-    if not (np.all(q >= lo) and np.all(q <= hi)):
-        return False
-    if q_prev is None:
-        return True
-    return bool(np.all(np.abs(q - q_prev) <= step_max_rate * dt + step_slack))
+class PositionCheck:
+    """Range and step check: ``check(q, q_prev, dt)`` is lo <= q <= hi and
+    |q - q_prev| <= step_rate * dt + step_slack (q_prev None: no step check); False for NaN.
+    lo, hi [rad], step_rate [rad/s] (7,); one reduction on preallocated buffers."""
+
+    def __init__(self, lo: np.ndarray, hi: np.ndarray, step_rate: np.ndarray,
+                 step_slack: float = DEFAULT_STEP_SLACK) -> None:
+        self._bound = np.concatenate([hi, -np.asarray(lo)])
+        self.step_rate = np.asarray(step_rate, dtype=float)
+        self.step_slack = float(step_slack)
+        self._w = np.zeros(2 * N_JOINTS)
+        self._s = np.zeros(N_JOINTS)
+
+    def __call__(self, q: np.ndarray, q_prev: np.ndarray | None, dt: float) -> bool:
+        w = self._w
+        w[:7] = q
+        np.negative(q, out=w[7:])
+        w -= self._bound
+        if not w.max() <= 0.0:
+            return False
+        if q_prev is None:
+            return True
+        s = self._s
+        np.subtract(q, q_prev, out=s)
+        np.abs(s, out=s)
+        s -= self.step_slack
+        return bool((s - self.step_rate * dt).max() <= 0.0)
 
 
 class PlausibilityGate:
@@ -116,24 +139,30 @@ class PlausibilityGate:
         self.counts = dict.fromkeys(REASONS, 0)
         self.in_row = 0
         self.last: Rejection | None = None
-        self._w = np.zeros(4 * N_JOINTS)
-        self._bound = np.concatenate([self.hi, -self.lo, self.dq_bound, self.tau_bound])
+        self._w = np.zeros(5 * N_JOINTS)
+        self._bound = np.concatenate([self.hi, -self.lo, self.dq_bound, self.tau_bound,
+                                      self.tau_bound])
+        self._no_gravity = np.zeros(N_JOINTS)
 
     @property
     def rejected(self) -> int:
         """States rejected in all."""
         return sum(self.counts.values())
 
-    def check(self, state: JointState, q_prev: np.ndarray | None, dt: float) -> Rejection | None:
+    def check(self, state: JointState, q_prev: np.ndarray | None, dt: float,
+              gravity: np.ndarray | None = None) -> Rejection | None:
         """None if ``state`` passes (resets the in-row count); else the first failure, counted.
-        q_prev: q of the last state that passed (None: no step check); dt: robot time since it [s].
+        q_prev: q of the last state that passed (None: no step check); dt: robot time since it [s];
+        gravity: what the robot side says it adds [Nm] (None: nothing to check).
         """
         q, dq, tau = state.q, state.dq, state.tau_msr
-        w = self._w  # fast path: one reduction over [q - hi, lo - q, |dq| - b, |tau| - b]
+        g = self._no_gravity if gravity is None else gravity
+        w = self._w  # fast path: one reduction over [q - hi, lo - q, |dq| - b, |tau| - b, |g| - b]
         w[:7] = q
         np.negative(q, out=w[7:14])
         np.abs(dq, out=w[14:21])
-        np.abs(tau, out=w[21:])
+        np.abs(tau, out=w[21:28])
+        np.abs(g, out=w[28:])
         w -= self._bound
         ok = w.max() <= 0.0  # False for NaN
         if ok and q_prev is not None:
@@ -142,7 +171,7 @@ class PlausibilityGate:
         if ok:
             self.in_row = 0
             return None
-        rej = self._why(q, dq, tau, q_prev, dt)
+        rej = self._why(q, dq, tau, g, q_prev, dt)
         self.counts[rej.reason] += 1
         self.in_row += 1
         self.last = rej
@@ -159,13 +188,29 @@ class PlausibilityGate:
         self.last = rej
         return rej
 
+    def check_sequence(self, steps: int, dt_ns: int, period_ns: int,
+                       max_gap: int) -> Rejection | None:
+        """None unless the sequence advanced by ``steps`` > max_gap cycles while the robot's clock
+        advanced ``dt_ns`` [ns] < half of steps x period_ns: then a counted rejection."""
+        if steps <= max_gap or 2 * dt_ns >= steps * period_ns:
+            return None
+        rej = Rejection("sequence", -1, float(steps), 0.0, float(dt_ns))
+        self.counts["sequence"] += 1
+        self.in_row += 1
+        self.last = rej
+        return rej
+
+    def reset_run(self) -> None:
+        """Forget the failures in a row (a new commanding episode)."""
+        self.in_row = 0
+
     @property
     def exhausted(self) -> bool:
         """Whether ``max_in_row`` states in a row failed (the session must stop)."""
         return self.in_row >= self.max_in_row
 
-    def _why(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, q_prev: np.ndarray | None,
-             dt: float) -> Rejection:
+    def _why(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, g: np.ndarray,
+             q_prev: np.ndarray | None, dt: float) -> Rejection:
         """The first failing check, by joint (slow path, only on a rejection)."""
         for j in range(N_JOINTS):
             if not self.lo[j] <= q[j] <= self.hi[j]:
@@ -182,4 +227,7 @@ class PlausibilityGate:
         for j in range(N_JOINTS):
             if not abs(tau[j]) <= self.tau_bound[j]:
                 return Rejection("torque", j, float(abs(tau[j])), 0.0, float(self.tau_bound[j]))
+        for j in range(N_JOINTS):
+            if not abs(g[j]) <= self.tau_bound[j]:
+                return Rejection("gravity", j, float(abs(g[j])), 0.0, float(self.tau_bound[j]))
         raise AssertionError("gate: a state failed but no check names why")  # pragma: no cover

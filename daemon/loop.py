@@ -54,6 +54,7 @@ from daemon.control.controller import AdaptiveController
 from daemon.control.model import NominalModel
 from daemon.endpoint import Endpoint
 from daemon.errors import LifecycleError, LoopError, WatchdogTimeout
+from daemon.gate import REASONS as GATE_REASONS
 from daemon.gate import PlausibilityGate
 from daemon.lifecycle import FlightRecorder, Lifecycle
 from daemon.safety import SafetyChain
@@ -66,6 +67,7 @@ ON_LIMIT = ("stop", "clamp")
 MIN_PERIOD_NS = 1_000_000  # the shortest robot cycle served [ns] (FRI: 1 ms)
 MAX_PERIOD_NS = 100_000_000  # the longest [ns] (FRI: 100 ms)
 FILTER_RESTART_CYCLES = 5  # a gap of more lost cycles restarts the W/y filters
+MAX_BRIDGED_CYCLES = 100  # a gap of more re-enters CMD from a clean controller state
 
 
 @dataclass
@@ -82,6 +84,7 @@ class LoopSummary:
     clock_jumps: int = 0
     gate: dict[str, int] = field(default_factory=dict)
     filter_restarts: int = 0
+    reentries: int = 0  # clean restarts of the controller after a gap of > MAX_BRIDGED_CYCLES
     period_ns: int = 0
     limit_exceeded: bool = False
     stopped: bool = False
@@ -150,6 +153,7 @@ class ControlLoop:
         self._q_prev: np.ndarray | None = None  # its q (the gate's step reference)
         self._answer_ns = 0
         self._nonfinite_in_row = 0
+        self._held_while_active = False  # a HOLD answered a state since the controller's last
         self._applied = np.zeros(N_JOINTS)
         self._zero = np.zeros(N_JOINTS)
         self._work = np.zeros(N_JOINTS)
@@ -190,11 +194,8 @@ class ControlLoop:
         ahead = (state.seq - last) & 0xFFFF
         return ahead == 0 or ahead > 0x8000
 
-    def _robot_gravity(self, q: np.ndarray) -> np.ndarray:
-        """g_robot [Nm]: what the robot side adds, or the nominal gravity if it adds none."""
-        g = self._endpoint_gravity()
-        if g is not None:
-            return g
+    def _nominal_gravity(self, q: np.ndarray) -> np.ndarray:
+        """The nominal model's gravity [Nm]: g_robot of an endpoint that adds none."""
         if self._gravity_model is None:
             self._gravity_model = NominalModel()
         return self._gravity_model.gravity(q)
@@ -202,6 +203,7 @@ class ControlLoop:
     def _held(self, state: JointState) -> TorqueCommand:
         """The HOLD answering ``state`` while not commanding it (counted, recorded)."""
         self.summary.held += 1
+        self._held_while_active = self._active
         cmd = self._hold(state)
         self.flight.record(state, cmd)
         return cmd
@@ -222,12 +224,20 @@ class ControlLoop:
         t0 = self.clock()
         if self._is_stale(state):
             s.stale += 1
+            self._held_while_active = self._active
             return self._hold(state)
         last_t = self._last_t_ns
         if last_t is not None and state.t_ns <= last_t:  # robot clock went backward
             s.clock_backward += 1
+            self._held_while_active = self._active
             return self._hold(state)
         steps = 1 if self._last_state_seq is None else (state.seq - self._last_state_seq) & 0xFFFF
+        if last_t is not None and self.gate.check_sequence(
+                steps, state.t_ns - last_t, state.period_ns, MAX_BRIDGED_CYCLES) is not None:
+            s.gate = dict(self.gate.counts)  # a corrupt counter: not taken as the last seq
+            if self.gate.exhausted:
+                return self._stop(state, self._gate_reason())
+            return self._held(state)
         self._last_state_seq = state.seq
         self._last_t_ns = state.t_ns
         if last_t is not None and state.t_ns - last_t > self._max_step_ns * steps:
@@ -238,21 +248,29 @@ class ControlLoop:
         if state.state != SessionState.CMD or s.stopped:
             if self._active:
                 self._active = False
+                self.gate.reset_run()
+                self._nonfinite_in_row = 0
             return self._held(state)
         gap = (state.seq - self._ctrl_seq) & 0xFFFF if self._active else 1
+        if gap > MAX_BRIDGED_CYCLES:  # too long to integrate: start over, as after MON
+            self._active = False
+            s.reentries += 1
+            gap = 1
         # the period: in 1..100 ms to begin commanding, then the session's own
         lo, hi = (s.period_ns, s.period_ns) if self._active else (MIN_PERIOD_NS, MAX_PERIOD_NS)
+        g_robot = self._endpoint_gravity()
         rejection = self.gate.check_period(period, lo, hi) or self.gate.check(
-            state, self._q_prev if self._active else None, gap * period * 1e-9)
+            state, self._q_prev if self._active else None, gap * period * 1e-9, g_robot)
         if rejection is not None:  # never reaches the controller
             s.gate = dict(self.gate.counts)
             if self.gate.exhausted:
-                return self._stop(state, f"plausibility gate: {self.gate.in_row} states in a "
-                                         f"row rejected, the last: {rejection.describe()}: "
-                                         "stopped (hold)")
-            return self._held(state)
+                return self._stop(state, self._gate_reason())
+            cmd = self._held(state)
+            if self.telemetry is not None and self._active:
+                self._push_telemetry(state, 0, (self._n + gap) * period * 1e-9)
+            return cmd
         ctrl = self.controller
-        g = self._robot_gravity(state.q)
+        g = g_robot if g_robot is not None else self._nominal_gravity(state.q)
         if not self._active:  # entering CMD: clean controller state, its clock from 0
             ctrl.reset()
             # the rate limiter ramps tau_add from what the robot applies now above its gravity
@@ -266,6 +284,9 @@ class ControlLoop:
             if gap > FILTER_RESTART_CYCLES:
                 ctrl.restart_filters()
                 s.filter_restarts += 1
+            elif self._held_while_active:  # the robot held the arm over part of this span
+                ctrl.skip_filter_sample()
+        self._held_while_active = False
         self._ctrl_seq = state.seq
         self._q_prev = state.q
         dt = gap * period * 1e-9
@@ -278,7 +299,6 @@ class ControlLoop:
         w -= self._tau_max
         over = not w.max() <= 0.0  # also True for NaN (max propagates it)
         if over:
-            s.limit_exceeded = True
             bad = ~np.isfinite(tau)
             if bad.any():  # not a limit: a broken controller (NaN does not clamp)
                 self._nonfinite_in_row += 1
@@ -287,9 +307,11 @@ class ControlLoop:
                     return self._stop(state, f"controller torque not finite on {JOINT_NAMES[j]} "
                                              f"(joint {j + 1}) for {self._nonfinite_in_row} "
                                              "tick(s): stopped (hold)")
-            elif self.on_limit == "stop":
-                return self._stop(state, "controller torque above the robot's limits: stopped "
-                                         "(hold)")
+            else:
+                s.limit_exceeded = True
+                if self.on_limit == "stop":
+                    return self._stop(state, "controller torque above the robot's limits: "
+                                             "stopped (hold)")
         else:
             self._nonfinite_in_row = 0
         safe = self.safety.apply(tau, state.q, state.dq, g, dt)
@@ -302,13 +324,21 @@ class ControlLoop:
         compute_ns = self.clock() - t0
         self.stats.record(compute_ns, 0, 0)
         if self.telemetry is not None:
-            self._push_telemetry(state, compute_ns)
+            self._push_telemetry(state, compute_ns, t)
         return cmd
 
-    def _push_telemetry(self, state: JointState, compute_ns: int) -> None:
+    def _gate_reason(self) -> str:
+        last = self.gate.last
+        what = last.describe() if last is not None else "?"
+        return (f"plausibility gate: {self.gate.in_row} states in a row rejected, the last: "
+                f"{what}: stopped (hold)")
+
+    def _push_telemetry(self, state: JointState, compute_ns: int, t: float) -> None:
+        """One record: t [s] is the controller's time (cycles since CMD x period)."""
         d = self.controller.diag
+        counts = self.gate.counts
         self.telemetry.push({
-            "t": state.t, "q": state.q, "dq": state.dq, "q_d": d.q_d, "dq_d": d.dq_d, "s": d.s,
+            "t": t, "q": state.q, "dq": state.dq, "q_d": d.q_d, "dq_d": d.dq_d, "s": d.s,
             "tau": d.tau, "E": d.E, "E_star": d.E_star, "sigma": d.sigma, "y_tilde": d.y_tilde,
             "psi": d.psi, "psi_star": d.psi_star, "dDM": d.dDM, "pi_hat": d.pi_hat,
             # rtt_us: the daemon's side of the round trip (state received -> command sent) of
@@ -317,6 +347,7 @@ class ControlLoop:
             "missed": self.summary.watchdog_faults, "safety_flags": self.safety.last_flags,
             "session_state": int(state.state), "quality": int(state.quality),
             "gate_rejected": self.gate.rejected,
+            **{f"gate_{r}": counts[r] for r in GATE_REASONS},
         })
 
     # --- the loop --------------------------------------------------------------------------
@@ -338,6 +369,7 @@ class ControlLoop:
                     s.watchdog_faults += 1
                     faults_in_row += 1
                     self._active = False  # no fresh state: re-enter CMD from a clean state
+                    self.gate.reset_run()
                     self._last_state_seq = None  # and serve a restarted robot (seq, t from 0)
                     self._last_t_ns = None
                     if faults_in_row >= self.watchdog_limit:

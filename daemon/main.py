@@ -5,10 +5,12 @@
 The config is an experiment JSON file or a built-in name (``<repo>/experiments/configs/<name>
 .json``); the daemon uses its "controller" and "task" sections and ignores the plant. Without a
 task, it regulates at the first measured position. The run ends after ``--duration`` seconds of
-commanded ticks (default: the config's duration_s, else unbounded), ``--max-ticks`` answered
-states, SIGINT/SIGTERM, a controller torque above the robot's limits (``--on-limit stop``), or the
-robot leaving CMD after commanding (``--on-leave-cmd exit``). A clean stop answers one more state
-with HOLD, then closes the endpoint.
+robot time commanded (summed over CMD episodes; default: the config's duration_s, else
+unbounded), ``--max-ticks`` answered states, SIGINT/SIGTERM, a stop (a controller torque above
+the robot's limits with ``--on-limit stop``, the plausibility gate, a non-finite torque), or the
+robot leaving CMD after commanding (``--on-leave-cmd exit``). After a stop it keeps answering
+HOLD for ``--hold-after-stop`` seconds. A clean stop answers one more state with HOLD, then
+closes the endpoint.
 
 At exit: ``--trace`` gets the trace arrays (pi_true unknown here: NaN), stdout gets one line of
 summary JSON (also written to ``--summary``). Exit codes: 0 a run that ended as asked (including a
@@ -65,7 +67,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--a", type=float, default=None, help="eAVA weight a_i (overrides eq. 21)")
     p.add_argument("--robot", default=keys.DEFAULT_ROBOT, metavar="ID", help="robot id (zenoh)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="seconds of commanded ticks (default: the config's duration_s)")
+                   help="seconds of robot time commanded, summed over CMD episodes (default: "
+                        "the config's duration_s)")
     p.add_argument("--max-ticks", type=int, default=None, metavar="N", help="states answered")
     p.add_argument("--trace", type=Path, default=None, metavar="FILE.npz")
     p.add_argument("--summary", type=Path, default=None, metavar="FILE.json")
@@ -90,7 +93,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "then falls back and holds by itself)")
     p.add_argument("--drill", default=None, metavar="nonfinite-torque:T",
                    help="safety drill: the controller's torque is NaN from controller time T [s] "
-                        "on (the chain's fallback, then a stop and hold)")
+                        "on (with --on-limit clamp: the chain's fallback, then a stop and hold; "
+                        "with stop: a stop and hold at once)")
     p.add_argument("--rate-limit", type=float, default=DEFAULT_RATE, metavar="NM_PER_S",
                    help=f"torque rate limit [Nm/s] (default {DEFAULT_RATE:g}; experiments: 1e6)")
     p.add_argument("--rerun", default="off", metavar="off|spawn|connect:URL|save:FILE.rrd")
@@ -444,17 +448,16 @@ def _serve(args: argparse.Namespace, plan: Plan, loop: Any, session: _Session,
         return why[0], EXIT_OK, True
     if s.stopped:
         if args.hold_after_stop > 0:  # keep the arm held by our HOLD, not the box's fallback
-            held_ns = [0]
-
-            def held_long_enough() -> bool:
-                held_ns[0] += s.period_ns or 1_000_000
-                return stop.is_set() or held_ns[0] > args.hold_after_stop * 1e9
-
+            # states answered: the hold's robot time over the session's cycle
+            n = math.ceil(args.hold_after_stop * 1e9 / (s.period_ns or 1_000_000))
             try:
-                loop.run(until=held_long_enough, stop_when_stopped=False)
+                loop.run(max_ticks=s.ticks + n, until=stop.is_set, stop_when_stopped=False)
             except LoopError as e:
                 loop.error = e
                 return f"{s.reason}; then: {e.message}", EXIT_LINK, False
+            if stop.is_set():
+                return f"{s.reason}; then signal {caught[0] if caught else ''}".strip(), \
+                    EXIT_OK, True
         return s.reason, EXIT_OK, True
     if plan.max_ticks is not None and s.ticks >= plan.max_ticks:
         return "max ticks reached", EXIT_OK, True

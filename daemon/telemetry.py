@@ -15,6 +15,7 @@ Entity paths (joints by ``JOINT_NAMES``, links ``link1``..``link7``)::
     adaptation/y_tilde/<joint>
     timing/compute_us  timing/rtt_us  timing/late  timing/missed
     status/safety_flags  status/session_state  status/quality  status/gate_rejected
+    status/gate/<reason>  (position, step, speed, torque, gravity, period, sequence)
     arm/q/skeleton  arm/q/joints  arm/q/frames  arm/q_d/skeleton  arm/q_d/joints  (at ``arm_hz``)
 
 The limit lines are constant; they are logged at the first and last tick of every batch, so the
@@ -45,6 +46,7 @@ import pinocchio as pin
 import rerun as rr
 import rerun.blueprint as rrb
 
+from daemon.gate import REASONS as GATE_REASONS
 from protocol.robot import JOINT_NAMES, LINK_NAMES, LWR4PLUS_XML, N_JOINTS, limits
 
 log = logging.getLogger(__name__)
@@ -67,6 +69,7 @@ SCALAR_FIELDS = (
     "session_state",
     "quality",
     "gate_rejected",
+    *(f"gate_{r}" for r in GATE_REASONS),
 )
 N_PARAMS = 10 * N_JOINTS
 #: Pinocchio's per-link order of the 10 inertial parameters.
@@ -108,6 +111,7 @@ SCALAR_STREAMS = {
     "status/session_state": "session_state",
     "status/quality": "quality",
     "status/gate_rejected": "gate_rejected",
+    **{f"status/gate/{r}": f"gate_{r}" for r in GATE_REASONS},
 }
 ARM = "arm"
 ARM_STREAMS = (
@@ -523,6 +527,7 @@ def synthetic_record(i: int, dt: float = 1e-3) -> dict[str, Any]:
         "missed": 0,
         "safety_flags": 0,
         "gate_rejected": 0,
+        **{f"gate_{r}": 0 for r in GATE_REASONS},
         "session_state": 2,
         "quality": 3,
     }

@@ -19,7 +19,7 @@ import pytest
 import zenoh
 
 from daemon.endpoints import open_endpoint, parse_url
-from daemon.endpoints.fri_endpoint import FriEndpoint
+from daemon.endpoints.fri_endpoint import DEFAULT_HOLD_DAMPING, DEFAULT_HOLD_STIFFNESS, FriEndpoint
 from daemon.endpoints.zenoh_endpoint import ZenohEndpoint
 from protocol import keys, wire
 from protocol.fri import (
@@ -362,13 +362,81 @@ def test_fri_write_in_mon_mirrors_with_zero_torque(fri: FriEndpoint, box: Box) -
     np.testing.assert_allclose(cmd.jnt_pos, Q0, atol=1e-6)
 
 
-def test_fri_hold_in_cmd_mirrors_with_zero_torque(fri: FriEndpoint, box: Box) -> None:
+def test_fri_hold_in_cmd_is_the_boxs_joint_impedance_at_the_hold_pose(
+    fri: FriEndpoint, box: Box
+) -> None:
+    """Same flags as torque mode, jntPos frozen where the hold began, stiffness > 0, damping 0.7,
+    zero added torque; a TORQUE command afterwards is back to zero stiffness."""
     box.send(make_msr(6), to(fri))
     assert fri.read(WAIT) is not None
     fri.write(torque(6, np.full(N_JOINTS, 3.0), CommandMode.HOLD))
     cmd = box.recv_cmd()
+    assert cmd.cmd_flags == FRI_CMD_TORQUE
     np.testing.assert_array_equal(cmd.add_jnt_trq, 0.0)
     np.testing.assert_allclose(cmd.jnt_pos, Q0, atol=1e-6)
+    np.testing.assert_allclose(cmd.jnt_stiffness, DEFAULT_HOLD_STIFFNESS)
+    np.testing.assert_allclose(cmd.jnt_damping, DEFAULT_HOLD_DAMPING, rtol=1e-6)
+    box.send(make_msr(7, Q0 + 2e-3), to(fri))
+    assert fri.read(WAIT) is not None
+    fri.write(torque(7, np.zeros(N_JOINTS), CommandMode.HOLD))
+    np.testing.assert_allclose(box.recv_cmd().jnt_pos, Q0, atol=1e-6)  # the pose it began at
+    box.send(make_msr(8), to(fri))
+    assert fri.read(WAIT) is not None
+    fri.write(torque(8, GRAVITY))
+    back = box.recv_cmd()
+    assert back.cmd_flags == FRI_CMD_TORQUE and not back.jnt_stiffness.any()
+    assert fri.stats["holds"] == 1
+
+
+def test_fri_hold_options_from_the_url() -> None:
+    ep = open_endpoint("fri://127.0.0.1:0?hold_stiffness=300,300,300,300,100,50,50"
+                       "&hold_damping=0.5")
+    try:
+        np.testing.assert_array_equal(ep.hold_stiffness, [300, 300, 300, 300, 100, 50, 50])
+        np.testing.assert_array_equal(ep.hold_damping, 0.5)
+    finally:
+        ep.close()
+    for bad in ("hold_stiffness=0", "hold_damping=2", "hold_stiffness=1,2", "hold_damping=x"):
+        with pytest.raises(ValueError, match="hold_"):
+            open_endpoint(f"fri://127.0.0.1:0?{bad}")
+
+
+def test_fri_an_absurd_position_is_kept_out_of_the_velocity_estimate(
+    fri: FriEndpoint, box: Box
+) -> None:
+    v = np.full(N_JOINTS, 0.2)
+    for k in range(10):
+        q = Q0 + k * 1e-3 * v
+        if k == 5:
+            q = q.copy()
+            q[1] = 1e30
+        box.send(make_msr(k, q), to(fri))
+        state = fri.read(WAIT)
+        assert state is not None
+        if k == 5:
+            assert state.q[1] > 1e29  # handed on, for the loop's gate to reject
+    np.testing.assert_allclose(state.dq, v, atol=1e-3)  # not poisoned by the 1e30
+    assert fri.stats["implausible"] == 1
+    fri.write(torque(9, GRAVITY, CommandMode.HOLD))
+    assert np.all(np.abs(box.recv_cmd().jnt_pos) < 3.0)  # the hold pose is a plausible one
+
+
+def test_fri_one_msr_with_another_period_does_not_reset_the_estimator(
+    fri: FriEndpoint, box: Box
+) -> None:
+    v = np.full(N_JOINTS, 0.2)
+    periods = []
+    for k in range(30):
+        msr = make_msr(k, Q0 + k * 1e-3 * v)
+        if k in (10, 20):  # two lone corrupt periods, far apart: never adopted
+            msr = FriMsr(**{**vars(msr), "desired_msr_sample_time": 2e-3})
+        box.send(msr, to(fri))
+        state = fri.read(WAIT)
+        assert state is not None
+        periods.append(state.period_ns)
+    assert periods[10] == periods[20] == 2_000_000 and periods[29] == 1_000_000
+    assert fri.velocity.period_s == pytest.approx(1e-3)
+    np.testing.assert_allclose(state.dq, v, atol=1e-3)
 
 
 def test_fri_answers_each_msr_once(fri: FriEndpoint, box: Box) -> None:

@@ -115,3 +115,18 @@ def test_prediction_with_wrong_parameters_does_not_match() -> None:
     filt = FilteredRegressor(Regressors(nominal), T=1 / 6, dt=1e-3)
     rel = _drive(plant, filt, nominal.pi_nominal, 500)  # nominal: payload missing
     assert rel[-1] > 1e-2
+
+
+def test_skip_sample_keeps_the_filters_and_takes_no_sample_over_the_span() -> None:
+    nominal = NominalModel()
+    filt = FilteredRegressor(Regressors(nominal), T=1 / 6, dt=1e-3)
+    q = np.array([0, 0.9, 0, -1.0, 0, 0.6, 0])
+    filt.update(q, np.zeros(7), np.zeros(7))
+    filt.update(q + 1e-4, np.full(7, 0.1), np.ones(7))
+    W, y = filt.W.copy(), filt.y.copy()
+    filt.skip_sample()
+    filt.update(q + 5e-4, np.full(7, 0.3), np.full(7, 50.0))  # only recorded
+    np.testing.assert_array_equal(filt.W, W)
+    np.testing.assert_array_equal(filt.y, y)
+    filt.update(q + 6e-4, np.full(7, 0.3), np.ones(7))
+    assert not np.array_equal(filt.W, W)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from daemon.gate import PlausibilityGate, positions_plausible
+from daemon.gate import PlausibilityGate, PositionCheck
 from protocol.messages import JointState
 from protocol.robot import N_JOINTS, limits
 
@@ -75,20 +75,19 @@ def test_max_in_row_failures_exhaust_the_gate_and_a_pass_resets_the_run() -> Non
     assert gate.exhausted and gate.counts["position"] == 5
 
 
-def test_positions_plausible_is_the_range_and_step_part() -> None:
-    lo, hi = LIM.q_min - 0.1, LIM.q_max + 0.1
-    rate = 1.5 * LIM.dq_max
-    assert positions_plausible(MID, None, 1e-3, lo, hi, rate)
+def test_position_check_is_the_range_and_step_part() -> None:
+    check = PositionCheck(LIM.q_min - 0.1, LIM.q_max + 0.1, 1.5 * LIM.dq_max)
+    assert check(MID, None, 1e-3)
     far = MID.copy()
     far[6] = 1e30
-    assert not positions_plausible(far, None, 1e-3, lo, hi, rate)
+    assert not check(far, None, 1e-3)
     near = MID.copy()
     near[0] += 0.5
-    assert not positions_plausible(near, MID, 1e-3, lo, hi, rate)
-    assert positions_plausible(near, MID, 0.5, lo, hi, rate)
+    assert not check(near, MID, 1e-3)
+    assert check(near, MID, 0.5)
     nan = MID.copy()
     nan[0] = np.nan
-    assert not positions_plausible(nan, None, 1e-3, lo, hi, rate)
+    assert not check(nan, None, 1e-3) and not check(MID, nan, 1e-3)
 
 
 @pytest.mark.parametrize(

@@ -30,6 +30,7 @@ class StubController:
         self.out = np.zeros(7)
         self.resets = 0
         self.restarts = 0
+        self.skips = 0
         self.times: list[float] = []
         self.dts: list[float] = []
 
@@ -38,6 +39,9 @@ class StubController:
 
     def restart_filters(self) -> None:
         self.restarts += 1
+
+    def skip_filter_sample(self) -> None:
+        self.skips += 1
 
     def step(self, t, q, dq, tau_applied=None, dt=None):
         self.times.append(t)
@@ -383,3 +387,58 @@ def test_a_controller_stuck_on_non_finite_torque_stops_even_with_clamp() -> None
     s = loop.run()
     assert s.stopped and "not finite on E1 (joint 3)" in s.reason
     assert s.commanded == 9 and ep.sent[-1].mode == CommandMode.HOLD
+
+
+def test_a_corrupt_sequence_number_is_rejected_and_does_not_make_the_rest_stale() -> None:
+    """seq + 20000 while the clock advanced 1 ms: a corrupt counter, not 20 s of lost cycles."""
+    ctrl = StubController()
+    states = [_at(0, 0), _at(1, 1_000_000), _at(20001, 2_000_000), _at(2, 2_000_000),
+              _at(3, 3_000_000)]
+    ep = ListEndpoint(states)
+    loop = ControlLoop(ep, ctrl)
+    s = loop.run(max_ticks=5)
+    assert s.gate["sequence"] == 1 and s.stale == 0 and not s.stopped
+    assert [c.mode for c in ep.sent] == [CommandMode.TORQUE] * 2 + [CommandMode.HOLD] + [
+        CommandMode.TORQUE] * 2
+    assert ctrl.times == pytest.approx([0.0, 1e-3, 2e-3, 3e-3])
+    assert max(ctrl.dts) == pytest.approx(1e-3)
+
+
+def test_a_gap_longer_than_the_bridge_restarts_the_controller_cleanly() -> None:
+    ctrl = StubController()
+    ep = ListEndpoint([_at(0, 0), _at(1, 1_000_000), _at(300, 300_000_000)])
+    loop = ControlLoop(ep, ctrl)
+    s = loop.run(max_ticks=3)
+    assert s.reentries == 1 and ctrl.resets == 2
+    assert ctrl.times == pytest.approx([0.0, 1e-3, 0.0])
+
+
+def test_after_a_hold_in_cmd_the_next_tick_takes_no_filter_sample() -> None:
+    ctrl = StubController()
+    ep = ListEndpoint([_at(0, 0), _at(1, 1_000_000), _bad(2), _at(3, 3_000_000),
+                       _at(4, 4_000_000)])
+    loop = ControlLoop(ep, ctrl)
+    loop.run(max_ticks=5)
+    assert ctrl.skips == 1 and ctrl.restarts == 0
+
+
+def test_failures_in_a_row_do_not_carry_over_into_the_next_cmd_episode() -> None:
+    ctrl = StubController()
+    states = [_at(0, 0)] + [_bad(k) for k in range(1, 10)]
+    states += [JointState(seq=10, t_ns=10_000_000, q=Q0, dq=np.zeros(7),
+                          state=SessionState.MON)]
+    states += [_at(11, 11_000_000), _bad(12), _at(13, 13_000_000)]
+    loop = ControlLoop(ListEndpoint(states), ctrl)
+    s = loop.run(max_ticks=len(states))
+    assert not s.stopped and s.gate["position"] == 10
+
+
+def test_an_absurd_gravity_from_the_robot_is_rejected() -> None:
+    ctrl = StubController()
+    g = np.zeros(7)
+    g[1] = 1e30
+    ep = PeriodEndpoint([_at(k, k * 1_000_000) for k in range(3)], 1_000_000, gravity=g)
+    loop = ControlLoop(ep, ctrl)
+    s = loop.run(max_ticks=3)
+    assert s.gate["gravity"] == 3 and ctrl.times == []
+    assert all(c.mode == CommandMode.HOLD for c in ep.sent)

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
+from daemon.gate import REASONS as GATE_REASONS
 from daemon.telemetry import RerunOption, Telemetry, parse_rerun_option
 from dashboards.blueprint import default_blueprint
 from protocol.robot import JOINT_NAMES, limits
@@ -47,6 +48,7 @@ class Loop:
             missed=k // 250,
             safety_flags=k % 4,
             gate_rejected=k // 10,
+            **{f"gate_{r}": k // 20 for r in GATE_REASONS},
             session_state=2,
             quality=3,
         )

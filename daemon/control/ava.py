@@ -87,6 +87,7 @@ class Blending:
             self.sb2.tolist(), self.K.tolist(), self.K_sl.tolist(), self.K_sh.tolist(),
             self.a.tolist(), kg.tolist(), (self.K - kg).tolist(), tb, kgb, strict=True,
         ))
+        self._dt_cache: dict[float, tuple] = {}
         self.set_dt(dt)
         n = self.K.shape[0]
         self._n = n
@@ -103,10 +104,13 @@ class Blending:
         if not dt > 0:
             raise ValueError(f"Blending: dt must be > 0, got {dt}")
         self.dt = dt
-        self.beta = math.exp(-dt / self.T_psi)  # (18) over one step, psi held
-        self._one_minus_beta = 1.0 - self.beta
-        self._dt_ksl = dt * self.K_sl
-        self._dt_ksh = dt * self.K_sh
+        cached = self._dt_cache.get(dt)
+        if cached is None:
+            beta = math.exp(-dt / self.T_psi)  # (18) over one step, psi held
+            cached = (beta, 1.0 - beta, dt * self.K_sl, dt * self.K_sh)
+            if len(self._dt_cache) < 16:
+                self._dt_cache[dt] = cached
+        self.beta, self._one_minus_beta, self._dt_ksl, self._dt_ksh = cached
         self._sigma_next = None  # taken for another step
 
     def reset(self) -> None:

@@ -105,6 +105,11 @@ class AdaptiveController:
         self.nominal.set_parameters(self.adaptation.pi_hat)
         self._tau_prev = np.zeros(N_JOINTS)
 
+    def skip_filter_sample(self) -> None:
+        """The next tick takes no W/y sample over its span (the robot held the arm meanwhile,
+        with a torque the filters do not know); W, y and everything else are kept."""
+        self.filtered.skip_sample()
+
     def restart_filters(self) -> None:
         """Restart W and y (after a gap of lost cycles): history forgotten, W = 0, y = 0; the next
         tick only records (q, dq), so no sample spans the gap. pi_hat, sigma, psi* are kept."""

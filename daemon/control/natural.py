@@ -96,6 +96,7 @@ class NaturalAdaptation:
         )
         self.gamma = float(gamma)
         self.dt = float(dt)
+        self._dt_cache: dict[float, np.ndarray] = {}
         self.pi_hat = pi0.reshape(-1).copy()
         self._pi_links = self.pi_hat.reshape(self.n_links, 10)
         self.F = np.zeros((0, 4, 4))
@@ -128,7 +129,12 @@ class NaturalAdaptation:
         if not dt > 0:
             raise ValueError(f"NaturalAdaptation: dt must be > 0, got {dt}")
         self.dt = dt
-        self._lmap = _LMAP * (-0.5 * self.gamma * dt)
+        lmap = self._dt_cache.get(dt)
+        if lmap is None:
+            lmap = _LMAP * (-0.5 * self.gamma * dt)
+            if len(self._dt_cache) < 16:
+                self._dt_cache[dt] = lmap
+        self._lmap = lmap
 
     @property
     def active(self) -> bool:

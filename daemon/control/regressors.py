@@ -29,6 +29,7 @@ _ZERO.setflags(write=False)
 # 0-d array operands: numpy takes them faster than Python floats
 _INV_SQRT8 = np.array(1.0 / math.sqrt(8.0))
 _HALF = np.array(0.5)
+_DT_CACHE = 16  # distinct tick spans whose constants are kept
 
 
 class Regressors:
@@ -133,21 +134,29 @@ class FilteredRegressor:
         self._q_prev: np.ndarray | None = None
         self._dq_prev = np.zeros(N_JOINTS)
         self._x = np.empty((3, N_JOINTS))  # scratch: rows dq_{k-1}, q_k - q_{k-1}, dq_k - dq_{k-1}
+        self._dt_cache: dict[float, tuple] = {}
         self._set_dt(float(dt))
 
     def _set_dt(self, dt: float) -> None:
-        """The per-dt constants: filter coefficients and the node map of the two-node form."""
+        """The per-dt constants: filter coefficients and the node map of the two-node form
+        (kept per distinct dt: a robot's ticks span one or a few periods, so a dt comes back)."""
         self.dt = dt
-        self.alpha = math.exp(-dt / self.T)
-        # 0-d array operands: numpy takes them faster than Python floats
-        self._alpha = np.array(self.alpha)
-        self._beta = np.array(1.0 - self.alpha)
-        self._dt = np.array(dt)
-        h = self.substep
-        self._one_step = abs(dt - h) <= 1e-9 * dt  # Euler form, exact for one step
-        self._nodes = None
-        if dt > h and not self._one_step:
-            self._nodes = _node_map(dt, h)
+        cached = self._dt_cache.get(dt)
+        if cached is None:
+            alpha = math.exp(-dt / self.T)
+            h = self.substep
+            one_step = abs(dt - h) <= 1e-9 * dt  # Euler form, exact for one step
+            nodes = _node_map(dt, h) if dt > h and not one_step else None
+            # 0-d array operands: numpy takes them faster than Python floats
+            cached = (alpha, np.array(alpha), np.array(1.0 - alpha), np.array(dt), one_step, nodes)
+            if len(self._dt_cache) < _DT_CACHE:
+                self._dt_cache[dt] = cached
+        self.alpha, self._alpha, self._beta, self._dt, self._one_step, self._nodes = cached
+
+    def skip_sample(self) -> None:
+        """Keep W and y, but take no sample over the span to the next update (the torque over it
+        is not known, e.g. the robot held the arm meanwhile): the next update only records."""
+        self._q_prev = None
 
     def reset(self) -> None:
         """Forget the history: W = 0 (in place), y = 0 (a fresh array); the next update only

@@ -43,7 +43,7 @@ import time
 import numpy as np
 
 from daemon.errors import EndpointError
-from daemon.gate import DEFAULT_MARGIN, DEFAULT_STEP_FACTOR, positions_plausible
+from daemon.gate import DEFAULT_MARGIN, DEFAULT_STEP_FACTOR, PositionCheck
 from daemon.velocity import DEFAULT_CUTOFF_HZ, DEFAULT_MAX_GAP, VelocityEstimator
 from protocol.fri import (
     FRI_DEFAULT_PORT,
@@ -115,8 +115,9 @@ class FriEndpoint:
         self.hold_stiffness, self.hold_damping = k, d
         self._hold_pose: np.ndarray | None = None
         lim = limits()
-        self._q_lo, self._q_hi = lim.q_min - DEFAULT_MARGIN, lim.q_max + DEFAULT_MARGIN
-        self._step_rate = DEFAULT_STEP_FACTOR * lim.dq_max
+        self._q_min, self._q_max = lim.q_min, lim.q_max
+        self._plausible = PositionCheck(lim.q_min - DEFAULT_MARGIN, lim.q_max + DEFAULT_MARGIN,
+                                        DEFAULT_STEP_FACTOR * lim.dq_max)
         self._fed_q: np.ndarray | None = None  # last position fed to the velocity estimator
         self._fed_seq = 0
         self._period_ns = round(DT * 1e9)  # the last MSR's desiredMsrSampleTime [ns]
@@ -200,7 +201,9 @@ class FriEndpoint:
         # a row carry it (one corrupt datagram must not reset it)
         self._period_ns = period_ns = round(raw * 1e6) * 1000
         self._stats["states"] += 1
-        if period_ns != self._est_period_ns:
+        if period_ns == self._est_period_ns:
+            self._pending_period_ns = None  # "two in a row" means in a row
+        else:
             seen, self._pending_period_ns = self._pending_period_ns, period_ns
             if seen != period_ns or not 0.0 < raw <= MAX_PERIOD_S:
                 self._stats["implausible"] += 1
@@ -213,8 +216,7 @@ class FriEndpoint:
         steps = (msr.send_seq - self._fed_seq) & 0xFFFF
         if prev is not None and not 0 < steps <= DEFAULT_MAX_GAP:
             prev = None  # a restart or a long gap: no step to judge
-        if not positions_plausible(q, prev, steps * period, self._q_lo, self._q_hi,
-                                   self._step_rate):
+        if not self._plausible(q, prev, steps * period):
             self._stats["implausible"] += 1
             return self.velocity.estimate
         self._fed_q, self._fed_seq = q, msr.send_seq
@@ -312,8 +314,9 @@ class FriEndpoint:
         else:
             if self._hold_pose is None:  # the hold begins: hold the last plausible pose
                 fed = self._fed_q  # (not this MSR's, which may be the implausible one)
-                self._hold_pose = (fed if fed is not None
-                                   else msr.cmd_jnt_pos + msr.cmd_jnt_pos_fri_offset)
+                pose = fed if fed is not None else msr.cmd_jnt_pos + msr.cmd_jnt_pos_fri_offset
+                # inside the range: the box refuses a stiff jntPos beyond it
+                self._hold_pose = np.clip(pose, self._q_min, self._q_max)
                 self._stats["holds"] += 1
             cmd = hold_cmd(msr, self._hold_pose, self.hold_stiffness, self.hold_damping,
                            self._send_seq)
