@@ -35,6 +35,16 @@ fails never reaches the controller, is counted per reason (``summary.gate``) and
 HOLD; ``gate.max_in_row`` failures in a row stop the session with the gate's reason (joint,
 field, value).
 
+At each entry into CMD the optional ``on_enter(controller, q)`` hook (``daemon.entry.CmdEntry``)
+sets the episode's trajectory and may refuse (the start guard): the session stops with its
+reason, holding.
+
+Shadow mode (``shadow=True``): the whole controller runs on every state, in MON and in CMD, with
+the gate, the safety chain, the trace and telemetry, exactly as it would command (the torque it
+would have sent feeds its prediction error as if applied, so it computes what a normal run
+computes on the same states); every answer is a HOLD. A limit it would have hit is counted
+(``shadow_violations``, the first one in ``shadow_first_violation``) and does not stop it.
+
 The safety chain works in the robot's torque frame: on tau - g_robot, g_robot the gravity the
 robot side adds (``endpoint.robot_gravity()``: over FRI the MSR's gravity vector) or, for the
 simulator front-ends, which add none, the daemon's nominal-model gravity. Its fallbacks keep the
@@ -85,6 +95,10 @@ class LoopSummary:
     gate: dict[str, int] = field(default_factory=dict)
     filter_restarts: int = 0
     reentries: int = 0  # clean restarts of the controller after a gap of > MAX_BRIDGED_CYCLES
+    shadow: bool = False
+    shadowed: int = 0  # shadow mode: ticks the controller ran (and would have commanded)
+    shadow_violations: int = 0  # shadow mode: ticks that would have hit a torque limit
+    shadow_first_violation: str = ""
     period_ns: int = 0
     limit_exceeded: bool = False
     stopped: bool = False
@@ -120,6 +134,8 @@ class ControlLoop:
         clock: Callable[[], int] = time.perf_counter_ns,
         gate: PlausibilityGate | None = None,
         gravity_model: NominalModel | None = None,
+        on_enter: Callable[[Any, np.ndarray], str | None] | None = None,
+        shadow: bool = False,
     ) -> None:
         if on_limit not in ON_LIMIT:
             raise ValueError(f"on_limit: must be one of {ON_LIMIT}, got {on_limit!r}")
@@ -135,6 +151,8 @@ class ControlLoop:
         self.error: LoopError | None = None  # set by the caller when run() ended on one
         self._max_step_ns = round(max_step_s * 1e9)
         self.gate = gate if gate is not None else PlausibilityGate(limits())
+        self.on_enter = on_enter
+        self.shadow = shadow
         self._gravity_model = gravity_model
         # an endpoint that does not say (a test double) adds no gravity
         self._endpoint_gravity: Callable[[], np.ndarray | None] = getattr(
@@ -142,7 +160,7 @@ class ControlLoop:
         self._last_t_ns: int | None = None
         self.clock = clock
         self.stats = TickStats()
-        self.summary = LoopSummary()
+        self.summary = LoopSummary(shadow=shadow)
         self._tau_max = np.asarray(limits().tau_max)
         self._seq = 0
         self._last_state_seq: int | None = None
@@ -245,7 +263,9 @@ class ControlLoop:
         period = state.period_ns
         if not s.period_ns or not self._active:
             s.period_ns = period  # the session's period: fixed while commanding
-        if state.state != SessionState.CMD or s.stopped:
+        runs = state.state == SessionState.CMD or (
+            self.shadow and state.state == SessionState.MON)
+        if not runs or s.stopped:
             if self._active:
                 self._active = False
                 self.gate.reset_run()
@@ -272,6 +292,10 @@ class ControlLoop:
         ctrl = self.controller
         g = g_robot if g_robot is not None else self._nominal_gravity(state.q)
         if not self._active:  # entering CMD: clean controller state, its clock from 0
+            if self.on_enter is not None:
+                refusal = self.on_enter(ctrl, state.q)
+                if refusal is not None:
+                    return self._stop(state, refusal)
             ctrl.reset()
             # the rate limiter ramps tau_add from what the robot applies now above its gravity
             # (on the KUKA box: its hold, about 0), not from zero total torque
@@ -307,6 +331,13 @@ class ControlLoop:
                     return self._stop(state, f"controller torque not finite on {JOINT_NAMES[j]} "
                                              f"(joint {j + 1}) for {self._nonfinite_in_row} "
                                              "tick(s): stopped (hold)")
+            elif self.shadow:  # would have hit a limit: counted, the shadow goes on (clamped)
+                s.shadow_violations += 1
+                if not s.shadow_first_violation:
+                    j = int(np.argmax(w))
+                    s.shadow_first_violation = (
+                        f"{JOINT_NAMES[j]} (joint {j + 1}) torque |tau| = {abs(tau[j]):.4g} Nm "
+                        f"> {self._tau_max[j]:.4g} Nm at t = {t:.3f} s")
             else:
                 s.limit_exceeded = True
                 if self.on_limit == "stop":
@@ -316,10 +347,17 @@ class ControlLoop:
             self._nonfinite_in_row = 0
         safe = self.safety.apply(tau, state.q, state.dq, g, dt)
         self._applied[:] = safe
-        cmd = TorqueCommand(seq=self._seq, state_seq=state.seq, tau=safe, mode=CommandMode.TORQUE)
-        self._seq += 1
-        s.commanded += 1
+        if self.trace is not None:
+            self.trace.record_command(safe, self.safety.last_flags)
         s.commanded_ns += gap * period
+        if self.shadow:  # what it would have sent is in the trace; the robot gets the HOLD
+            s.shadowed += 1
+            cmd = self._hold(state)
+        else:
+            cmd = TorqueCommand(seq=self._seq, state_seq=state.seq, tau=safe,
+                                mode=CommandMode.TORQUE)
+            self._seq += 1
+            s.commanded += 1
         self.flight.record(state, cmd)
         compute_ns = self.clock() - t0
         self.stats.record(compute_ns, 0, 0)

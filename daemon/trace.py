@@ -8,8 +8,9 @@ from daemon.control.controller import Diagnostics
 from daemon.control.model import N_PARAMS
 from protocol.robot import N_JOINTS
 
-VEC_FIELDS = ("q", "dq", "q_d", "dq_d", "s", "tau", "E", "E_star", "sigma", "y_tilde", "tau_ext")
-SCALAR_FIELDS = ("psi", "psi_star", "dDM")
+VEC_FIELDS = ("q", "dq", "q_d", "dq_d", "s", "tau", "E", "E_star", "sigma", "y_tilde", "tau_ext",
+              "tau_cmd")
+SCALAR_FIELDS = ("psi", "psi_star", "dDM", "safety_flags")
 
 
 class TraceRecorder:
@@ -22,12 +23,14 @@ class TraceRecorder:
         self.vec = {k: np.zeros((capacity, N_JOINTS)) for k in VEC_FIELDS}
         self.scalar = {k: np.zeros(capacity) for k in SCALAR_FIELDS}
         self.pi_hat = np.zeros((capacity, N_PARAMS))
+        self._open = False  # the last record() took a row that record_command may complete
 
     def record(self, t: float, q: np.ndarray, dq: np.ndarray, d: Diagnostics,
                tau_ext: np.ndarray) -> None:
         """Append one tick (silently ignored once full)."""
         k = self.n
-        if k >= self.capacity:
+        self._open = k < self.capacity
+        if not self._open:
             return
         self.t[k] = t
         v = self.vec
@@ -46,7 +49,18 @@ class TraceRecorder:
         self.scalar["psi_star"][k] = d.psi_star
         self.scalar["dDM"][k] = d.dDM
         self.pi_hat[k] = d.pi_hat
+        v["tau_cmd"][k] = np.nan  # until record_command: no command left this tick (a stop)
+        self.scalar["safety_flags"][k] = 0.0
         self.n = k + 1
+
+    def record_command(self, tau_cmd: np.ndarray, safety_flags: int) -> None:
+        """The command the last recorded tick sent (or, in shadow mode, would have sent) after
+        the safety chain [Nm], and the chain's flags."""
+        if self._open:
+            k = self.n - 1
+            self.vec["tau_cmd"][k] = tau_cmd
+            self.scalar["safety_flags"][k] = safety_flags
+            self._open = False
 
     def arrays(
         self, pi_true: np.ndarray | None = None, gamma: float = 0.0

@@ -539,13 +539,19 @@ def test_daemon_cli_runs_50_ticks_against_an_fri_box(tmp_path: Path) -> None:
                 pass
             k += 1
 
+    # exp1's gains, its task anchored where this box's arm stands (the start guard would refuse
+    # exp1's own q0: the arm is elsewhere)
+    cfg = json.loads((REPO / "experiments" / "configs" / "exp1.json").read_text())
+    cfg["task"].update(q0="measured", initial_error=[0.0] * N_JOINTS)
+    (tmp_path / "exp1_here.json").write_text(json.dumps(cfg))
     thread = threading.Thread(target=serve, daemon=True)
     thread.start()
     env = dict(os.environ, PYTHONPATH=str(REPO))
     try:
         proc = subprocess.run(
             [sys.executable, "-m", "daemon.main", "--endpoint", f"fri://127.0.0.1:{port}",
-             "--controller", "ca", "--config", "exp1", "--max-ticks", "50", "--watchdog", "2",
+             "--controller", "ca", "--config", str(tmp_path / "exp1_here.json"),
+             "--max-ticks", "50", "--watchdog", "2",
              "--trace", str(trace), "--summary", str(summary_file)],
             cwd=tmp_path, env=env, capture_output=True, text=True, timeout=50,
         )
