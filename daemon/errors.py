@@ -28,6 +28,20 @@ class ConfigError(EavaError, ValueError):
         return (type(self), (self.field, self.reason))
 
 
+class EstimateError(ConfigError):
+    """An estimate file is wrong. path: the file; field: the entry (e.g. 'links.7.pi'); reason:
+    what is wrong with it."""
+
+    def __init__(self, path: str, field: str, reason: str) -> None:
+        ValueError.__init__(self, f"estimate file {path}: {field}: {reason}")
+        self.path = path
+        self.field = field
+        self.reason = reason
+
+    def __reduce__(self) -> tuple[type, tuple[str, str, str]]:  # type: ignore[override]
+        return (type(self), (self.path, self.field, self.reason))
+
+
 class LoopError(EavaError):
     """A condition that ends the control loop. flight_record: the last (state, command) records,
     oldest first."""

@@ -12,10 +12,11 @@ robot leaving CMD after commanding (``--on-leave-cmd exit``). After a stop it ke
 HOLD for ``--hold-after-stop`` seconds. A clean stop answers one more state with HOLD, then
 closes the endpoint.
 
-At exit: ``--trace`` gets the trace arrays (pi_true unknown here: NaN), stdout gets one line of
-summary JSON (also written to ``--summary``). Exit codes: 0 a run that ended as asked (including a
-limit stop, reported in the summary), 1 the robot link failed (no first state, watchdog, endpoint
-error), 2 bad configuration (the message names the field).
+At exit: ``--trace`` gets the trace arrays (pi_true unknown here: NaN), ``--save-estimate`` the
+adapted links' pi_hat (``daemon.estimate``; ``--initial-estimate`` starts from such a file), stdout
+gets one line of summary JSON (also written to ``--summary``). Exit codes: 0 a run that ended as
+asked (including a limit stop, reported in the summary), 1 the robot link failed (no first state,
+watchdog, endpoint error), 2 bad configuration (the message names the field).
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ from daemon.control.task import Task
 from daemon.endpoint import Endpoint
 from daemon.endpoints import open_endpoint, parse_url
 from daemon.errors import ConfigError, EndpointError, LoopError
+from daemon.estimate import Estimate, load_estimate, prior, save_estimate
 from daemon.gate import DEFAULT_MAX_IN_ROW
 from daemon.loop import ON_LIMIT
 from daemon.safety import DEFAULT_RATE
@@ -72,6 +74,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-ticks", type=int, default=None, metavar="N", help="states answered")
     p.add_argument("--trace", type=Path, default=None, metavar="FILE.npz")
     p.add_argument("--summary", type=Path, default=None, metavar="FILE.json")
+    p.add_argument("--initial-estimate", type=Path, default=None, metavar="FILE.json",
+                   help="estimate file (eava estimate) whose links are the initial pi_hat")
+    p.add_argument("--save-estimate", type=Path, default=None, metavar="FILE.json",
+                   help="write the adapted links' pi_hat here at exit (also after a stop)")
     p.add_argument("--watchdog", type=float, default=0.05, metavar="S",
                    help="state timeout [s]; --watchdog-limit in a row end the run")
     p.add_argument("--watchdog-limit", type=int, default=100, metavar="N",
@@ -147,6 +153,8 @@ class Plan:
     duration_ns: int | None  # robot time to command [ns] (None: unbounded)
     max_ticks: int | None
     trace_capacity: int
+    initial_estimate: Estimate | None = None  # the prior's links (--initial-estimate)
+    task_name: str | None = None  # the config's "name" (for --save-estimate)
 
 
 def make_plan(args: argparse.Namespace) -> Plan:
@@ -185,9 +193,17 @@ def make_plan(args: argparse.Namespace) -> Plan:
         from daemon.telemetry import parse_rerun_option  # imports rerun: only when asked
 
         parse_rerun_option(args.rerun)
+    estimate = None
+    if args.initial_estimate is not None:
+        estimate = load_estimate(args.initial_estimate)
+    if args.save_estimate is not None and not cfg.adapt_mask.any():
+        raise ConfigError("save-estimate", "the controller adapts no link (adapt_links is empty)")
     bounds = [n for n in (n_cmd, args.max_ticks) if n is not None]
     capacity = min(bounds) if bounds else DEFAULT_TRACE_CAPACITY
-    return Plan(cfg, task, args.config, duration_ns, args.max_ticks, capacity)
+    exp_name = d.get("name")
+    return Plan(cfg, task, args.config, duration_ns, args.max_ticks, capacity,
+                initial_estimate=estimate,
+                task_name=exp_name if isinstance(exp_name, str) else args.config)
 
 
 # --- the session -------------------------------------------------------------------------------
@@ -306,7 +322,7 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: list[str]) -> int:
-    from daemon.control.controller import AdaptiveController
+    from daemon.control.controller import AdaptiveController, initial_estimate
     from daemon.control.model import NominalModel
     from daemon.control.trajectory import Trajectory
     from daemon.loop import ControlLoop
@@ -322,9 +338,10 @@ def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: li
     else:
         policy = RealtimePolicy("ignore", cpu=args.cpu, gc="freeze")
     nominal = NominalModel()
+    pi0 = prior(plan.initial_estimate, initial_estimate(nominal, plan.cfg.initial_mass_scale))
     controller: Any = None  # an AdaptiveController (or a drill around one)
     if plan.task is not None:
-        controller = AdaptiveController(plan.cfg, plan.task.trajectory, nominal=nominal)
+        controller = AdaptiveController(plan.cfg, plan.task.trajectory, nominal=nominal, pi0=pi0)
     trace = TraceRecorder(plan.trace_capacity) if args.trace is not None else None
     if trace is not None and plan.duration_ns is None and plan.max_ticks is None:
         log.warning("unbounded run: the trace keeps the first %d commanded ticks", trace.capacity)
@@ -355,7 +372,7 @@ def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: li
             if controller is None:  # no task: regulate where the robot is
                 log.info("no task in the config: regulating at the first measured q")
                 traj = Trajectory.regulation(np.array(first.q))
-                controller = AdaptiveController(plan.cfg, traj, nominal=nominal)
+                controller = AdaptiveController(plan.cfg, traj, nominal=nominal, pi0=pi0)
             if args.rerun != "off":
                 from daemon.telemetry import Telemetry
 
@@ -408,6 +425,10 @@ def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: li
                        compute_us=dict.fromkeys(("p50", "p99", "max")), telemetry_dropped=0,
                        commanded_s=0.0)
     summary["reason"] = reason
+    if args.save_estimate is not None:
+        summary["estimate_saved"] = _save_estimate(args, plan, controller)
+    if plan.initial_estimate is not None:
+        summary["initial_estimate"] = plan.initial_estimate.path
     summary["exit_code"] = code
     if trace is not None:
         args.trace.parent.mkdir(parents=True, exist_ok=True)
@@ -462,6 +483,21 @@ def _serve(args: argparse.Namespace, plan: Plan, loop: Any, session: _Session,
     if plan.max_ticks is not None and s.ticks >= plan.max_ticks:
         return "max ticks reached", EXIT_OK, True
     return s.reason or "loop ended", EXIT_OK, True
+
+
+def _save_estimate(args: argparse.Namespace, plan: Plan, controller: Any) -> str | None:
+    """Write the controller's pi_hat (its adapted links) to --save-estimate; the path, or None
+    (no controller was made, or the estimate is not finite / not physically consistent)."""
+    if controller is None:
+        log.warning("no state came: no estimate to save to %s", args.save_estimate)
+        return None
+    try:
+        path = save_estimate(args.save_estimate, controller.pi_hat, plan.cfg.adapt_mask,
+                             task=plan.task_name, controller=args.controller)
+    except (ConfigError, OSError) as e:
+        log.error("estimate not saved: %s", e)
+        return None
+    return str(path)
 
 
 def flight_record_path(args: argparse.Namespace) -> Path | None:

@@ -33,6 +33,10 @@ def _run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cycle-ms", type=int, default=1, metavar="N",
                    help="the robot's cycle [ms], 1..100 (default 1; a KUKA box runs 1..100 ms): "
                         "each command is held over N 1 ms physics steps")
+    p.add_argument("--initial-estimate", type=Path, default=None, metavar="FILE.json",
+                   help="estimate file (eava estimate) whose links are the initial pi_hat")
+    p.add_argument("--save-estimate", type=Path, default=None, metavar="FILE.json",
+                   help="write the adapted links' final pi_hat here")
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -46,19 +50,24 @@ def _run(args: argparse.Namespace) -> int:
     if args.transport == "inproc":
         r = run_experiment(exp, args.controller, a=args.a, ideal=args.ideal,
                            duration=args.duration, seed=args.seed, out=out, progress=True,
-                           rerun=args.rerun, cycle_ms=args.cycle_ms)
+                           rerun=args.rerun, cycle_ms=args.cycle_ms,
+                           save_estimate=args.save_estimate,
+                           initial_estimate=args.initial_estimate)
     else:
         from experiments.transport import run_over_transport
 
         r = run_over_transport(exp, args.controller, args.transport, a=args.a, ideal=args.ideal,
                                duration=args.duration, seed=args.seed, out=out, rerun=args.rerun,
-                               cycle_ms=args.cycle_ms)
+                               cycle_ms=args.cycle_ms, save_estimate=args.save_estimate,
+                               initial_estimate=args.initial_estimate)
     m = r.metrics
     if sys.stdout.isatty():
         print(f"{exp.name} {args.controller}: final |q~| {m['final_q_err']:.4f} rad, "
               f"max |tau| {m['max_tau_norm']:.1f} Nm, mass error {m['mass_err_initial']:.3f} -> "
               f"{m['mass_err_final']:.3f} kg, stopped={m['stopped']}  ({r.wall_s:.1f} s wall)")
         print(f"wrote {out}/trace.npz and {out}/metrics.json")
+        if m.get("estimate_saved"):
+            print(f"wrote the estimate to {m['estimate_saved']}")
     return 0
 
 
@@ -107,9 +116,12 @@ COMMANDS: dict[str, tuple[str, tuple[Callable, Callable] | None]] = {
     "bench": ("timing figures measured on this machine (controller step, loops, telemetry)",
               None),
     "sweep": ("parameter sweeps (controllers x a x seeds) in parallel, one report", None),
+    "estimate": ("an estimate file: per-link values against nominal, the payload it implies "
+                 "(show), as an MJCF or URDF inertial (export)", None),
 }
 MODULES = {"report": "dashboards.report", "sim": "sim_server.main", "daemon": "daemon.main",
-           "bench": "experiments.bench", "sweep": "experiments.sweep"}
+           "bench": "experiments.bench", "sweep": "experiments.sweep",
+           "estimate": "experiments.estimate_cli"}
 
 
 def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:

@@ -21,7 +21,12 @@ from typing import Any
 import numpy as np
 
 from daemon.control.controller import AdaptiveController
+from daemon.control.controller import initial_estimate as initial_pi_hat
+from daemon.control.model import NominalModel
 from daemon.endpoint import InprocEndpoint
+from daemon.entry import CmdEntry
+from daemon.estimate import load_estimate, prior
+from daemon.estimate import save_estimate as write_estimate
 from daemon.loop import ControlLoop
 from daemon.safety import SafetyChain
 from daemon.trace import TraceRecorder
@@ -75,14 +80,19 @@ def run_experiment(
     progress: bool = True,
     rerun: str = "off",
     cycle_ms: int = 1,
+    save_estimate: Path | None = None,
+    initial_estimate: Path | None = None,
 ) -> RunResult:
     """Run ``exp`` with ``controller`` in process; write trace.npz and metrics.json to ``out``.
 
     cycle_ms: the robot's period [ms] (1..100, as a KUKA box runs): one tick per period, the plant
-    taking cycle_ms 1 ms physics steps with the torque held."""
+    taking cycle_ms 1 ms physics steps with the torque held. initial_estimate: an estimate file
+    (``daemon.estimate``) whose links replace the initial pi_hat; save_estimate: where the adapted
+    links' final pi_hat go."""
     if not (isinstance(cycle_ms, int) and 1 <= cycle_ms <= 100):
         raise ValueError(f"run_experiment: cycle_ms must be an integer in 1..100, got {cycle_ms}")
     cfg = exp.controller_config(controller, a)
+    prior_file = load_estimate(initial_estimate) if initial_estimate is not None else None
     plant_cfg = exp.plant.ideal() if ideal else exp.plant
     total = float(duration if duration is not None else exp.duration_s)
     period = cycle_ms * DT  # [s]
@@ -90,7 +100,9 @@ def run_experiment(
     traj = exp.task.trajectory
     q_init = traj(0.0)[0] + exp.task.initial_error
     plant = Plant(plant_cfg, seed=seed, q0=q_init)
-    ctrl = AdaptiveController(cfg, traj)
+    nominal = NominalModel()
+    pi0 = prior(prior_file, initial_pi_hat(nominal, cfg.initial_mass_scale))
+    ctrl = AdaptiveController(cfg, traj, nominal=nominal, pi0=pi0)
     rec = TraceRecorder(n_ticks)
     telemetry = None
     if rerun != "off":
@@ -101,7 +113,7 @@ def run_experiment(
                               blueprint=default_blueprint())
     endpoint = InprocEndpoint(plant, dt_ns=cycle_ms * 1_000_000, cycle_steps=cycle_ms)
     loop = ControlLoop(endpoint, ctrl, experiment_safety(), trace=rec,
-                       telemetry=telemetry)
+                       telemetry=telemetry, on_enter=CmdEntry(exp.task))
     show = _progress(sys.stderr) if progress else None
     wall0 = time.perf_counter()
     chunk = 250 if show is not None else n_ticks
@@ -132,6 +144,11 @@ def run_experiment(
     m["ideal"] = bool(ideal)
     m["seed"] = int(seed)
     m["wall_s"] = wall
+    if initial_estimate is not None:
+        m["initial_estimate"] = str(initial_estimate)
+    if save_estimate is not None:
+        m["estimate_saved"] = str(write_estimate(save_estimate, ctrl.pi_hat, cfg.adapt_mask,
+                                                 task=exp.name, controller=controller))
     if out is not None:
         write_run(out, trace, m)
     return RunResult(trace=trace, metrics=m, out_dir=out, wall_s=wall)

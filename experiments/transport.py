@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from daemon.estimate import load_estimate
 from experiments import metrics as metrics_mod
 from experiments.config import Experiment
 from experiments.runner import EXPERIMENT_RATE_LIMIT, RunResult, write_run
@@ -86,15 +87,20 @@ def run_over_transport(
     cycle_ms: int = 1,
     sim_extra: tuple[str, ...] = (),
     daemon_extra: tuple[str, ...] = (),
+    save_estimate: Path | None = None,
+    initial_estimate: Path | None = None,
 ) -> RunResult:
     """Run ``exp`` with the server and the daemon as separate processes over ``transport``;
     cycle_ms: the robot's cycle [ms]; sim_extra, daemon_extra: more ``eava sim`` and
-    ``eava daemon`` arguments (e.g. ``--timestamp-start``, ``--drill``)."""
+    ``eava daemon`` arguments (e.g. ``--timestamp-start``, ``--drill``); save_estimate,
+    initial_estimate: the daemon's ``--save-estimate`` and ``--initial-estimate``."""
     if transport not in ("zenoh", "fri"):
         raise ValueError(f"transport: must be 'zenoh' or 'fri' here, got {transport!r}")
     if exp.source is None:
         raise ValueError("experiment: needs a config file (Experiment.source) for the processes")
     cfg = exp.controller_config(controller, a)
+    if initial_estimate is not None:
+        load_estimate(initial_estimate)  # refused here, by name, before any process starts
     total = float(duration if duration is not None else exp.duration_s)
     work = Path(tempfile.mkdtemp(prefix=f"eava-{transport}-"))
     sim_stats, sim_trace = work / "sim_stats.json", work / "sim_trace.npz"
@@ -110,6 +116,10 @@ def run_over_transport(
               "--rerun", rerun]
     if a is not None:
         d_args += ["--a", f"{a}"]
+    if save_estimate is not None:
+        d_args += ["--save-estimate", str(Path(save_estimate).resolve())]
+    if initial_estimate is not None:
+        d_args += ["--initial-estimate", str(Path(initial_estimate).resolve())]
     d_args += list(daemon_extra)
     if rerun != "off":  # the daemon cannot import dashboards: hand it the blueprint as a file
         from dashboards.blueprint import save as save_blueprint
@@ -170,6 +180,9 @@ def run_over_transport(
              else None), ideal=bool(ideal), seed=int(seed), wall_s=wall, transport=transport,
              daemon=summary, server=stats, ticks_expected=int(round(total / (cycle_ms * DT))),
              cycle_ms=int(cycle_ms), sim_trace=str(sim_trace))
+    for key in ("estimate_saved", "initial_estimate"):
+        if key in summary:
+            m[key] = summary[key]
     if out is not None:
         write_run(out, trace, m)
     return RunResult(trace=trace, metrics=m, out_dir=out, wall_s=wall)
