@@ -93,6 +93,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gate-max-in-row", type=int, default=DEFAULT_MAX_IN_ROW, metavar="N",
                    help="implausible states in a row that stop the session "
                         f"(default {DEFAULT_MAX_IN_ROW})")
+    p.add_argument("--shadow", action="store_true",
+                   help="run the whole controller on every state (MON and CMD) and record what "
+                        "it would command, but send only HOLD: no torque is ever sent")
     p.add_argument("--hold-after-stop", type=float, default=0.0, metavar="S",
                    help="after a stop (limit, gate, non-finite torque) keep answering HOLD for S "
                         "seconds of robot time before exiting (default 0: exit at once; the box "
@@ -325,6 +328,7 @@ def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: li
     from daemon.control.controller import AdaptiveController, initial_estimate
     from daemon.control.model import NominalModel
     from daemon.control.trajectory import Trajectory
+    from daemon.entry import CmdEntry
     from daemon.loop import ControlLoop
     from daemon.safety import SafetyChain
     from daemon.timing import RealtimePolicy
@@ -340,8 +344,10 @@ def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: li
     nominal = NominalModel()
     pi0 = prior(plan.initial_estimate, initial_estimate(nominal, plan.cfg.initial_mass_scale))
     controller: Any = None  # an AdaptiveController (or a drill around one)
-    if plan.task is not None:
-        controller = AdaptiveController(plan.cfg, plan.task.trajectory, nominal=nominal, pi0=pi0)
+    if plan.task is not None:  # its trajectory is set at each entry into CMD (CmdEntry)
+        controller = AdaptiveController(plan.cfg, plan.task.anchored(
+            plan.task.q0 if plan.task.q0 is not None else np.zeros(N_JOINTS)), nominal=nominal,
+            pi0=pi0)
     trace = TraceRecorder(plan.trace_capacity) if args.trace is not None else None
     if trace is not None and plan.duration_ns is None and plan.max_ticks is None:
         log.warning("unbounded run: the trace keeps the first %d commanded ticks", trace.capacity)
@@ -389,7 +395,8 @@ def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: li
                                watchdog_limit=args.watchdog_limit, trace=trace,
                                telemetry=telemetry, on_limit=args.on_limit,
                                gate=PlausibilityGate(limits(), max_in_row=args.gate_max_in_row),
-                               gravity_model=NominalModel())
+                               gravity_model=NominalModel(),
+                               on_enter=CmdEntry(plan.task), shadow=args.shadow)
             try:
                 summary["realtime"] = policy.apply()
             except ConfigError as e:  # --realtime enforce could not get what it asked for
@@ -429,6 +436,13 @@ def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: li
         summary["estimate_saved"] = _save_estimate(args, plan, controller)
     if plan.initial_estimate is not None:
         summary["initial_estimate"] = plan.initial_estimate.path
+    if args.shadow and loop is not None:
+        s = loop.summary
+        summary.update(shadow=True, torque_sent=False, shadowed=s.shadowed,
+                       shadow_violations=s.shadow_violations,
+                       shadow_first_violation=s.shadow_first_violation or None,
+                       note="shadow mode: no torque was sent; every answer was a HOLD, and the "
+                            "trace holds what the controller would have commanded (tau_cmd)")
     summary["exit_code"] = code
     if trace is not None:
         args.trace.parent.mkdir(parents=True, exist_ok=True)
@@ -453,7 +467,8 @@ def _serve(args: argparse.Namespace, plan: Plan, loop: Any, session: _Session,
             why.append(f"signal {caught[0] if caught else ''}".strip())
         elif plan.duration_ns is not None and s.commanded_ns >= plan.duration_ns:
             why.append("duration reached")
-        elif args.on_leave_cmd == "exit" and session.left_cmd is not None:
+        elif (args.on_leave_cmd == "exit" and session.left_cmd is not None
+              and not args.shadow):  # a shadow runs in MON too
             why.append(f"robot left CMD (state {session.left_cmd.name})")
         return bool(why)
 
