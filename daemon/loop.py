@@ -236,10 +236,10 @@ class ControlLoop:
         self.flight.record(state, cmd)
         return cmd
 
-    def tick(self, state: JointState) -> TorqueCommand:
-        """Answer one state (the loop's body; also usable directly in lockstep tests)."""
+    def _admit(self, state: JointState) -> TorqueCommand | None:
+        """The clock and sequence checks; a HOLD for a state that fails them, else None (and
+        the state's sequence and time become the last ones)."""
         s = self.summary
-        t0 = self.clock()
         if self._is_stale(state):
             s.stale += 1
             self._held_while_active = self._active
@@ -260,38 +260,35 @@ class ControlLoop:
         self._last_t_ns = state.t_ns
         if last_t is not None and state.t_ns - last_t > self._max_step_ns * steps:
             s.clock_jumps += 1  # a forward leap: counted; time is the cycle count regardless
-        period = state.period_ns
         if not s.period_ns or not self._active:
-            s.period_ns = period  # the session's period: fixed while commanding
-        runs = state.state == SessionState.CMD or (
-            self.shadow and state.state == SessionState.MON)
-        if not runs or s.stopped:
-            if self._active:
-                self._active = False
-                self.gate.reset_run()
-                self._nonfinite_in_row = 0
-            return self._held(state)
-        gap = (state.seq - self._ctrl_seq) & 0xFFFF if self._active else 1
-        if gap > MAX_BRIDGED_CYCLES:  # too long to integrate: start over, as after MON
-            self._active = False
-            s.reentries += 1
-            gap = 1
-        # the period: in 1..100 ms to begin commanding, then the session's own
+            s.period_ns = state.period_ns  # the session's period: fixed while commanding
+        return None
+
+    def _gate(self, state: JointState, gap: int, g_robot: np.ndarray | None
+              ) -> TorqueCommand | None:
+        """The plausibility gate (the period: in 1..100 ms to begin commanding, then the
+        session's own); a HOLD (or the stop) for a state that fails, else None."""
+        s, period = self.summary, state.period_ns
         lo, hi = (s.period_ns, s.period_ns) if self._active else (MIN_PERIOD_NS, MAX_PERIOD_NS)
-        g_robot = self._endpoint_gravity()
         rejection = self.gate.check_period(period, lo, hi) or self.gate.check(
             state, self._q_prev if self._active else None, gap * period * 1e-9, g_robot)
-        if rejection is not None:  # never reaches the controller
-            s.gate = dict(self.gate.counts)
-            if self.gate.exhausted:
-                return self._stop(state, self._gate_reason())
-            cmd = self._held(state)
-            if self.telemetry is not None and self._active:
-                self._push_telemetry(state, 0, (self._n + gap) * period * 1e-9)
-            return cmd
-        ctrl = self.controller
-        g = g_robot if g_robot is not None else self._nominal_gravity(state.q)
-        if not self._active:  # entering CMD: clean controller state, its clock from 0
+        if rejection is None:
+            return None
+        s.gate = dict(self.gate.counts)  # the state never reaches the controller
+        if self.gate.exhausted:
+            return self._stop(state, self._gate_reason())
+        cmd = self._held(state)
+        if self.telemetry is not None and self._active:
+            self._push_telemetry(state, 0, (self._n + gap) * period * 1e-9)
+        return cmd
+
+    def _enter_or_advance(self, state: JointState, gap: int, g: np.ndarray
+                          ) -> TorqueCommand | None:
+        """Entering CMD: the entry hook (the start guard may refuse: the stop), a clean
+        controller, its clock from 0. Commanding on: the clock advances by the gap, the W/y
+        filters restart or skip a sample over what they cannot know. None unless refused."""
+        ctrl, s = self.controller, self.summary
+        if not self._active:
             if self.on_enter is not None:
                 refusal = self.on_enter(ctrl, state.q)
                 if refusal is not None:
@@ -313,44 +310,51 @@ class ControlLoop:
         self._held_while_active = False
         self._ctrl_seq = state.seq
         self._q_prev = state.q
-        dt = gap * period * 1e-9
-        t = self._n * period * 1e-9  # controller time: robot cycles since commanding started
-        tau = ctrl.step(t, state.q, state.dq, self._applied, dt=dt)
-        if self.trace is not None:
-            self.trace.record(t, state.q, state.dq, ctrl.diag, state.tau_ext)
-        w = self._work
+        return None
+
+    def _check_limits(self, state: JointState, tau: np.ndarray, t: float
+                      ) -> TorqueCommand | None:
+        """The controller's raw torque against the robot's limits: the stop (a HOLD) when the
+        policy says so, else None (the safety chain clamps). A non-finite torque is no limit."""
+        s, w = self.summary, self._work
         np.abs(tau, out=w)
         w -= self._tau_max
-        over = not w.max() <= 0.0  # also True for NaN (max propagates it)
-        if over:
-            bad = ~np.isfinite(tau)
-            if bad.any():  # not a limit: a broken controller (NaN does not clamp)
-                self._nonfinite_in_row += 1
-                if self.on_limit == "stop" or self._nonfinite_in_row >= self.gate.max_in_row:
-                    j = int(np.argmax(bad))
-                    return self._stop(state, f"controller torque not finite on {JOINT_NAMES[j]} "
-                                             f"(joint {j + 1}) for {self._nonfinite_in_row} "
-                                             "tick(s): stopped (hold)")
-            elif self.shadow:  # would have hit a limit: counted, the shadow goes on (clamped)
-                s.shadow_violations += 1
-                if not s.shadow_first_violation:
-                    j = int(np.argmax(w))
-                    s.shadow_first_violation = (
-                        f"{JOINT_NAMES[j]} (joint {j + 1}) torque |tau| = {abs(tau[j]):.4g} Nm "
-                        f"> {self._tau_max[j]:.4g} Nm at t = {t:.3f} s")
-            else:
-                s.limit_exceeded = True
-                if self.on_limit == "stop":
-                    return self._stop(state, "controller torque above the robot's limits: "
-                                             "stopped (hold)")
-        else:
+        if w.max() <= 0.0:  # False for NaN too (max propagates it)
             self._nonfinite_in_row = 0
+            return None
+        bad = ~np.isfinite(tau)
+        if bad.any():  # a broken controller (NaN does not clamp)
+            self._nonfinite_in_row += 1
+            if self.on_limit == "stop" or self._nonfinite_in_row >= self.gate.max_in_row:
+                j = int(np.argmax(bad))
+                return self._stop(state, f"controller torque not finite on {JOINT_NAMES[j]} "
+                                         f"(joint {j + 1}) for {self._nonfinite_in_row} "
+                                         "tick(s): stopped (hold)")
+        elif self.shadow:  # would have hit a limit: counted, the shadow goes on (clamped)
+            s.shadow_violations += 1
+            if not s.shadow_first_violation:
+                j = int(np.argmax(w))
+                s.shadow_first_violation = (
+                    f"{JOINT_NAMES[j]} (joint {j + 1}) torque |tau| = {abs(tau[j]):.4g} Nm "
+                    f"> {self._tau_max[j]:.4g} Nm at t = {t:.3f} s")
+        else:
+            s.limit_exceeded = True
+            if self.on_limit == "stop":
+                return self._stop(state, "controller torque above the robot's limits: "
+                                         "stopped (hold)")
+        return None
+
+    def _command(self, state: JointState, tau: np.ndarray, g: np.ndarray, dt: float,
+                 span_ns: int) -> TorqueCommand:
+        """The safety chain on tau, then the TORQUE command (in shadow mode: the HOLD, the
+        would-be command in the trace)."""
+        s = self.summary
         safe = self.safety.apply(tau, state.q, state.dq, g, dt)
         self._applied[:] = safe
         if self.trace is not None:
             self.trace.record_command(safe, self.safety.last_flags)
-        s.commanded_ns += gap * period
-        if self.shadow:  # what it would have sent is in the trace; the robot gets the HOLD
+        s.commanded_ns += span_ns
+        if self.shadow:
             s.shadowed += 1
             cmd = self._hold(state)
         else:
@@ -359,6 +363,47 @@ class ControlLoop:
             self._seq += 1
             s.commanded += 1
         self.flight.record(state, cmd)
+        return cmd
+
+    def tick(self, state: JointState) -> TorqueCommand:
+        """Answer one state (the loop's body; also usable directly in lockstep tests):
+        clock and sequence checks, the session state, the gate, the entry into CMD, the
+        controller, the limit check, the safety chain, the command."""
+        t0 = self.clock()
+        held = self._admit(state)
+        if held is not None:
+            return held
+        s, period = self.summary, state.period_ns
+        if not (state.state == SessionState.CMD
+                or (self.shadow and state.state == SessionState.MON)) or s.stopped:
+            if self._active:
+                self._active = False
+                self.gate.reset_run()
+                self._nonfinite_in_row = 0
+            return self._held(state)
+        gap = (state.seq - self._ctrl_seq) & 0xFFFF if self._active else 1
+        if gap > MAX_BRIDGED_CYCLES:  # too long to integrate: start over, as after MON
+            self._active = False
+            s.reentries += 1
+            gap = 1
+        g_robot = self._endpoint_gravity()
+        held = self._gate(state, gap, g_robot)
+        if held is not None:
+            return held
+        g = g_robot if g_robot is not None else self._nominal_gravity(state.q)
+        refused = self._enter_or_advance(state, gap, g)
+        if refused is not None:
+            return refused
+        ctrl = self.controller
+        dt = gap * period * 1e-9
+        t = self._n * period * 1e-9  # controller time: robot cycles since commanding started
+        tau = ctrl.step(t, state.q, state.dq, self._applied, dt=dt)
+        if self.trace is not None:
+            self.trace.record(t, state.q, state.dq, ctrl.diag, state.tau_ext)
+        stopped = self._check_limits(state, tau, t)
+        if stopped is not None:
+            return stopped
+        cmd = self._command(state, tau, g, dt, gap * period)
         compute_ns = self.clock() - t0
         self.stats.record(compute_ns, 0, 0)
         if self.telemetry is not None:
