@@ -1,0 +1,177 @@
+"""``eava daemon``'s command line and what it asks for: the options, the config file, and the
+``Plan`` validated from them before anything is opened (bad input: ``ConfigError`` naming the
+field and the reason)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from daemon.control.config import CONTROLLERS, ControllerConfig
+from daemon.control.task import Task
+from daemon.endpoints import parse_url
+from daemon.errors import ConfigError
+from daemon.estimate import Estimate, load_estimate
+from daemon.gate import DEFAULT_MAX_IN_ROW
+from daemon.loop import ON_LIMIT
+from daemon.safety import DEFAULT_RATE
+from protocol import keys
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "experiments" / "configs"
+DEFAULT_TRACE_CAPACITY = 120_000  # trace rows when the run is unbounded (120 s at 1 kHz)
+LEAVE_CMD = ("exit", "wait")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The ``eava daemon`` options."""
+    p.add_argument("--endpoint", required=True, metavar="URL",
+                   help="zenoh://[tcp/HOST:PORT] or fri://HOST:PORT[?peer=HOST:PORT]")
+    p.add_argument("--controller", required=True, choices=CONTROLLERS)
+    p.add_argument("--config", default=None, metavar="FILE|EXP",
+                   help="experiment JSON file or built-in name (its controller and task)")
+    p.add_argument("--a", type=float, default=None, help="eAVA weight a_i (overrides eq. 21)")
+    p.add_argument("--robot", default=keys.DEFAULT_ROBOT, metavar="ID", help="robot id (zenoh)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="seconds of robot time commanded, summed over CMD episodes (default: "
+                        "the config's duration_s)")
+    p.add_argument("--max-ticks", type=int, default=None, metavar="N", help="states answered")
+    p.add_argument("--trace", type=Path, default=None, metavar="FILE.npz")
+    p.add_argument("--summary", type=Path, default=None, metavar="FILE.json")
+    p.add_argument("--initial-estimate", type=Path, default=None, metavar="FILE.json",
+                   help="estimate file (eava estimate) whose links are the initial pi_hat")
+    p.add_argument("--save-estimate", type=Path, default=None, metavar="FILE.json",
+                   help="write the adapted links' pi_hat here at exit (also after a stop)")
+    p.add_argument("--watchdog", type=float, default=0.05, metavar="S",
+                   help="state timeout [s]; --watchdog-limit in a row end the run")
+    p.add_argument("--watchdog-limit", type=int, default=100, metavar="N",
+                   help="consecutive watchdog faults that end the run (default 100)")
+    p.add_argument("--flight-record", type=Path, default=None, metavar="FILE.npz",
+                   help="where the flight record goes when the loop ends on an error "
+                        "(default: next to --summary as <summary>.flight.npz)")
+    p.add_argument("--startup-timeout", type=float, default=30.0, metavar="S",
+                   help="wait this long for the first state [s]")
+    p.add_argument("--on-limit", choices=ON_LIMIT, default="stop")
+    p.add_argument("--on-leave-cmd", choices=LEAVE_CMD, default="exit",
+                   help="when the robot leaves CMD after commanding: exit, or wait for CMD again")
+    p.add_argument("--gate-max-in-row", type=int, default=DEFAULT_MAX_IN_ROW, metavar="N",
+                   help="implausible states in a row that stop the session "
+                        f"(default {DEFAULT_MAX_IN_ROW})")
+    p.add_argument("--shadow", action="store_true",
+                   help="run the whole controller on every state (MON and CMD) and record what "
+                        "it would command, but send only HOLD: no torque is ever sent")
+    p.add_argument("--hold-after-stop", type=float, default=0.0, metavar="S",
+                   help="after a stop (limit, gate, non-finite torque) keep answering HOLD for S "
+                        "seconds of robot time before exiting (default 0: exit at once; the box "
+                        "then falls back and holds by itself)")
+    p.add_argument("--drill", default=None, metavar="nonfinite-torque:T",
+                   help="safety drill: the controller's torque is NaN from controller time T [s] "
+                        "on (with --on-limit clamp: the chain's fallback, then a stop and hold; "
+                        "with stop: a stop and hold at once)")
+    p.add_argument("--rate-limit", type=float, default=DEFAULT_RATE, metavar="NM_PER_S",
+                   help=f"torque rate limit [Nm/s] (default {DEFAULT_RATE:g}; experiments: 1e6)")
+    p.add_argument("--rerun", default="off", metavar="off|spawn|connect:URL|save:FILE.rrd")
+    p.add_argument("--blueprint", type=Path, default=None, metavar="FILE.rbl",
+                   help="Rerun blueprint to embed (python -m dashboards.blueprint FILE.rbl)")
+    p.add_argument("--realtime", choices=("enforce", "ignore"), default="ignore",
+                   help="enforce: SCHED_FIFO at --rt-priority (failure: exit 2); ignore: gc only")
+    p.add_argument("--rt-priority", type=int, default=80, metavar="N")
+    p.add_argument("--cpu", type=int, default=None, metavar="N", help="pin the loop to a CPU")
+    p.add_argument("-v", "--verbose", action="count", default=0)
+
+
+# --- configuration -----------------------------------------------------------------------------
+
+
+def resolve_config(text: str) -> Path:
+    """An experiment file path, or the built-in ``experiments/configs/<text>.json``."""
+    p = Path(text)
+    if p.is_file():
+        return p
+    if re.fullmatch(r"[A-Za-z0-9_-]+", text) and (CONFIG_DIR / f"{text}.json").is_file():
+        return CONFIG_DIR / f"{text}.json"
+    builtin = ", ".join(sorted(f.stem for f in CONFIG_DIR.glob("*.json")))
+    raise ConfigError("config", f"{text!r} is neither a file nor a built-in ({builtin})")
+
+
+def load_config(text: str) -> dict[str, Any]:
+    """The experiment file as a dict (top level checked; sections are checked by their users)."""
+    path = resolve_config(text)
+    try:
+        d = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise ConfigError("config", f"{path}: cannot read JSON ({e})") from None
+    if not isinstance(d, dict):
+        raise ConfigError("config", f"{path}: expected a JSON object")
+    dur = d.get("duration_s")
+    if dur is not None and (isinstance(dur, bool) or not isinstance(dur, int | float)
+                            or not dur > 0):
+        raise ConfigError("duration_s", f"must be a number > 0, got {dur!r}")
+    return d
+
+
+@dataclass
+class Plan:
+    """What the arguments ask for, validated before anything is opened."""
+
+    cfg: ControllerConfig
+    task: Task | None
+    config_name: str | None
+    duration_ns: int | None  # robot time to command [ns] (None: unbounded)
+    max_ticks: int | None
+    trace_capacity: int
+    initial_estimate: Estimate | None = None  # the prior's links (--initial-estimate)
+    task_name: str | None = None  # the config's "name" (for --save-estimate)
+
+
+def make_plan(args: argparse.Namespace) -> Plan:
+    """Validate the arguments and the config; ConfigError / ValueError naming what is wrong."""
+    d = load_config(args.config) if args.config is not None else {}
+    cfg = ControllerConfig.from_dict(d.get("controller", {}), args.controller, args.a)
+    task = Task.from_dict(d["task"]) if "task" in d else None
+    parse_url(args.endpoint)
+    keys.state_key(args.robot)  # ValueError for a bad robot id
+    duration = args.duration if args.duration is not None else d.get("duration_s")
+    if duration is not None and not (duration > 0):
+        raise ConfigError("duration", f"must be > 0 [s], got {duration!r}")
+    duration_ns = None if duration is None or math.isinf(duration) else round(duration * 1e9)
+    # trace rows: at most one per 1 ms cycle of the duration (fewer at longer cycles)
+    n_cmd = None if duration_ns is None else max(1, round(duration_ns * 1e-9 / cfg.dt))
+    if args.max_ticks is not None and args.max_ticks < 1:
+        raise ConfigError("max-ticks", f"must be >= 1, got {args.max_ticks}")
+    if not (math.isfinite(args.rate_limit) and args.rate_limit > 0):
+        raise ConfigError("rate-limit", f"must be a rate > 0 [Nm/s], got {args.rate_limit!r}")
+    if args.drill is not None:
+        from daemon.drill import parse_drill
+
+        parse_drill(args.drill)
+    if not (math.isfinite(args.hold_after_stop) and args.hold_after_stop >= 0):
+        raise ConfigError("hold-after-stop",
+                          f"must be a time >= 0 [s], got {args.hold_after_stop!r}")
+    if args.gate_max_in_row < 1:
+        raise ConfigError("gate-max-in-row", f"must be >= 1, got {args.gate_max_in_row}")
+    if args.watchdog_limit < 1:
+        raise ConfigError("watchdog-limit", f"must be >= 1, got {args.watchdog_limit}")
+    for name in ("watchdog", "startup_timeout"):
+        v = getattr(args, name)
+        if not (math.isfinite(v) and v > 0):
+            raise ConfigError(name.replace("_", "-"), f"must be a time > 0 [s], got {v!r}")
+    if args.rerun != "off":
+        from daemon.telemetry import parse_rerun_option  # imports rerun: only when asked
+
+        parse_rerun_option(args.rerun)
+    estimate = None
+    if args.initial_estimate is not None:
+        estimate = load_estimate(args.initial_estimate)
+    if args.save_estimate is not None and not cfg.adapt_mask.any():
+        raise ConfigError("save-estimate", "the controller adapts no link (adapt_links is empty)")
+    bounds = [n for n in (n_cmd, args.max_ticks) if n is not None]
+    capacity = min(bounds) if bounds else DEFAULT_TRACE_CAPACITY
+    exp_name = d.get("name")
+    return Plan(cfg, task, args.config, duration_ns, args.max_ticks, capacity,
+                initial_estimate=estimate,
+                task_name=exp_name if isinstance(exp_name, str) else args.config)
