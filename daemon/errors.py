@@ -2,30 +2,22 @@
 
 Per-tick problems are counted and flagged, not raised. Exceptions are for conditions that end the
 loop (``LoopError`` and subclasses, carrying the last (state, command) records as a flight
-record), bad configuration (``ConfigError``) and illegal lifecycle transitions.
+record), bad configuration (``ConfigError``, a ValueError defined in ``protocol.errors`` because
+the robot server raises it too, re-exported here) and illegal lifecycle transitions.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable
 
+from protocol.errors import ConfigError as ConfigError  # re-exported for the daemon's importers
+
 FlightRecord = list[tuple[object, object]]
 
 
 class EavaError(Exception):
-    """Base of every exception the daemon raises on purpose."""
-
-
-class ConfigError(EavaError, ValueError):
-    """A configuration value is wrong. field: its name; reason: what is wrong with it."""
-
-    def __init__(self, field: str, reason: str) -> None:
-        super().__init__(f"config field '{field}': {reason}")
-        self.field = field
-        self.reason = reason
-
-    def __reduce__(self) -> tuple[type, tuple[str, str]]:
-        return (type(self), (self.field, self.reason))
+    """Base of the daemon's loop and lifecycle exceptions (``ConfigError`` and ``EstimateError``
+    are ValueErrors instead)."""
 
 
 class EstimateError(ConfigError):

@@ -405,7 +405,7 @@ class ControlLoop:
             return stopped
         cmd = self._command(state, tau, g, dt, gap * period)
         compute_ns = self.clock() - t0
-        self.stats.record(compute_ns, 0, 0)
+        self.stats.record(compute_ns)
         if self.telemetry is not None:
             self._push_telemetry(state, compute_ns, t)
         return cmd

@@ -14,7 +14,6 @@ from typing import Any
 from daemon.control.config import ControllerConfig
 from daemon.control.task import Task
 from daemon.errors import ConfigError
-from sim_server.scenarios import ConfigError as PlantConfigError
 from sim_server.scenarios import PlantConfig
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
@@ -51,10 +50,7 @@ class Experiment:
         dur = d.get("duration_s")
         if isinstance(dur, bool) or not isinstance(dur, int | float) or not dur > 0:
             raise ConfigError("duration_s", f"must be a number > 0, got {dur!r}")
-        try:
-            plant = PlantConfig.from_dict(d.get("plant", {}))
-        except PlantConfigError as e:
-            raise ConfigError(getattr(e, "field", "plant"), getattr(e, "reason", str(e))) from e
+        plant = PlantConfig.from_dict(d.get("plant", {}))
         ctrl = d.get("controller", {})
         try:
             ControllerConfig.from_dict(ctrl, "ca-eava")  # validate now, at load time

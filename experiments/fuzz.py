@@ -48,6 +48,23 @@ class Tally:
     seconds: float = 0.0
     examples: list[str] = field(default_factory=list)
 
+    def check(self, accepts: Callable[[Any], bool], data: Any,
+              describe: Callable[[Exception, Any], str] | None = None) -> None:
+        """Count one input: ``accepts(data)`` True (accepted) or False (rejected); any exception
+        it raises is unexpected, the first five kept as examples (``describe(e, data)``, default
+        the exception's type and message)."""
+        self.inputs += 1
+        try:
+            accepted = accepts(data)
+        except Exception as e:  # noqa: BLE001  (what the fuzzer is looking for)
+            self.unexpected += 1
+            if len(self.examples) < 5:
+                self.examples.append(f"{type(e).__name__}: {e}" if describe is None
+                                     else describe(e, data))
+            return
+        self.accepted += accepted
+        self.rejected += not accepted
+
     def line(self) -> str:
         rate = self.inputs / self.seconds if self.seconds > 0 else math.nan
         return (f"{self.target:7s} inputs {self.inputs:8d}  rejected {self.rejected:8d}  "
@@ -190,18 +207,21 @@ def run_fri(n: int, rng: np.random.Generator) -> Tally:
     t0 = time.perf_counter()
     for i in range(n):
         data = mutate_bytes(rng, seeds[i & 1])
-        tally.inputs += 1
-        try:
-            accepted = fuzz_one_fri(data)
-        except Exception as e:  # noqa: BLE001  (what the fuzzer is looking for)
-            tally.unexpected += 1
-            if len(tally.examples) < 5:
-                tally.examples.append(f"{type(e).__name__}: {e} on {data[:32].hex()}...")
-            continue
-        tally.accepted += accepted
-        tally.rejected += not accepted
+        tally.check(fuzz_one_fri, data,
+                    lambda e, data: f"{type(e).__name__}: {e} on {data[:32].hex()}...")
     tally.seconds = time.perf_counter() - t0
     return tally
+
+
+def _decodes(case: tuple[Callable[[bytes], object], bytes]) -> bool:
+    """True if the decoder of ``case = (decode, data)`` accepts its data, False if it rejects it
+    with a DecodeError."""
+    decode, data = case
+    try:
+        decode(data)
+    except wire.DecodeError:
+        return False
+    return True
 
 
 def run_wire(n: int, rng: np.random.Generator) -> Tally:
@@ -212,16 +232,8 @@ def run_wire(n: int, rng: np.random.Generator) -> Tally:
         decode, payload = seeds[i % len(seeds)]
         data = (_msgpack_tree_mutation(rng, payload) if rng.random() < 0.4
                 else mutate_bytes(rng, payload))
-        tally.inputs += 1
-        try:
-            decode(data)
-            tally.accepted += 1
-        except wire.DecodeError:
-            tally.rejected += 1
-        except Exception as e:  # noqa: BLE001
-            tally.unexpected += 1
-            if len(tally.examples) < 5:
-                tally.examples.append(f"{decode.__name__}: {type(e).__name__}: {e}")
+        tally.check(_decodes, (decode, data),
+                    lambda e, case: f"{case[0].__name__}: {type(e).__name__}: {e}")
     tally.seconds = time.perf_counter() - t0
     return tally
 
@@ -260,16 +272,7 @@ def run_config(n: int, rng: np.random.Generator) -> Tally:
                 tally.inputs += 1
                 tally.rejected += 1  # experiments.config.load: ConfigError("experiment", ...)
                 continue
-        tally.inputs += 1
-        try:
-            accepted = check_config(d)
-        except Exception as e:  # noqa: BLE001
-            tally.unexpected += 1
-            if len(tally.examples) < 5:
-                tally.examples.append(f"{type(e).__name__}: {e}")
-            continue
-        tally.accepted += accepted
-        tally.rejected += not accepted
+        tally.check(check_config, d)
     tally.seconds = time.perf_counter() - t0
     return tally
 

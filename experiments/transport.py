@@ -27,7 +27,7 @@ from experiments import metrics as metrics_mod
 from experiments.config import Experiment
 from experiments.runner import EXPERIMENT_RATE_LIMIT, RunResult, write_run
 from protocol.robot import DT
-from sim_server.scenarios import build_model, true_parameters
+from sim_server.plant_model import build_model, true_parameters
 
 TRANSPORTS = ("inproc", "zenoh", "fri")
 

@@ -11,9 +11,10 @@ FRI 1.x, with `eava sim` and `eava daemon` as two processes on 127.0.0.1.
   box never reached CMD, or stopped early, ends ``seconds`` + 30 s after start, ``timed_out``);
 - realtime_floor.{udp,zenoh}: the same figures for a bare echo: this process sends a payload of
   the state's size at 1 kHz on the server's clock and another process sends one back at once,
-  with no simulation and no controller (UDP: a blocking ``recvfrom`` loop; Zenoh: a subscriber
-  callback that publishes the answer, the sockets and threads the fronts use). It is what the
-  machine and the transport cost by themselves: the real-time figures cannot beat it.
+  with no simulation and no controller (``experiments.echo``; UDP: a blocking ``recvfrom`` loop;
+  Zenoh: a subscriber callback that publishes the answer, the sockets and threads the fronts
+  use). It is what the machine and the transport cost by themselves: the real-time figures cannot
+  beat it.
 """
 
 from __future__ import annotations
@@ -110,27 +111,6 @@ def _rtt_figures(rtt_us: np.ndarray) -> dict[str, Any]:
     }
 
 
-_UDP_ECHO = """
-import socket, sys
-s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-s.bind(("127.0.0.1", 0))
-print(s.getsockname()[1], flush=True)
-buf = bytearray(2048)
-while True:
-    n, addr = s.recvfrom_into(buf)
-    s.sendto(buf[:376], addr)
-"""
-
-_ZENOH_ECHO = """
-import sys, threading, zenoh
-from protocol import keys
-s = zenoh.open(keys.zenoh_config("peer", connect=sys.argv[1]))
-pub = s.declare_publisher("eava/floor/pong", priority=zenoh.Priority.REAL_TIME, express=True)
-sub = s.declare_subscriber("eava/floor/ping", lambda smp: pub.put(smp.payload.to_bytes()))
-print("ready", flush=True)
-threading.Event().wait()
-"""
-
 STATE_BYTES = {"udp": 916, "zenoh": 260}  # an FRI MSR; a msgpack JointState
 
 
@@ -147,10 +127,8 @@ def realtime_floor(transport: str, seconds: float = 10.0) -> dict[str, Any]:
     payload = bytearray(STATE_BYTES[transport])  # bytes 0-3: the cycle, echoed back
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     root = str(Path(__file__).resolve().parents[1])
-    if transport == "udp":
-        echo = subprocess.Popen([sys.executable, "-c", _UDP_ECHO], stdout=subprocess.PIPE,
-                                text=True, env=env, cwd=root)
-    else:
+    echo_cmd = [sys.executable, "-m", "experiments.echo", transport]
+    if transport == "zenoh":
         import zenoh
 
         from experiments.transport import free_port
@@ -158,8 +136,8 @@ def realtime_floor(transport: str, seconds: float = 10.0) -> dict[str, Any]:
 
         locator = f"tcp/127.0.0.1:{free_port()}"
         session = zenoh.open(keys.zenoh_config("peer", listen=[locator]))
-        echo = subprocess.Popen([sys.executable, "-c", _ZENOH_ECHO, locator],
-                                stdout=subprocess.PIPE, text=True, env=env, cwd=root)
+        echo_cmd.append(locator)
+    echo = subprocess.Popen(echo_cmd, stdout=subprocess.PIPE, text=True, env=env, cwd=root)
     try:
         assert echo.stdout is not None
         line = echo.stdout.readline().strip()
@@ -196,8 +174,8 @@ def realtime_floor(transport: str, seconds: float = 10.0) -> dict[str, Any]:
                         cond.notify()
 
             pub: Any = session.declare_publisher(
-                "eava/floor/ping", priority=zenoh.Priority.REAL_TIME, express=True)
-            sub = session.declare_subscriber("eava/floor/pong", on_pong)
+                keys.floor_key("ping"), priority=zenoh.Priority.REAL_TIME, express=True)
+            sub = session.declare_subscriber(keys.floor_key("pong"), on_pong)
             end = time.monotonic() + 10.0
             while not pub.matching_status.matching and time.monotonic() < end:
                 time.sleep(0.01)

@@ -3,7 +3,8 @@
 Keys: ``eava/<robot>/state`` (JointState), ``eava/<robot>/command`` (TorqueCommand),
 ``eava/<robot>/status``, ``eava/<robot>/truth`` (ground truth for evaluation; the controller never
 reads it) and ``eava/<robot>/alive/<role>`` (liveliness tokens). Ids are lowercase
-``[a-z0-9_-]+``.
+``[a-z0-9_-]+``. ``eava/floor/ping`` and ``eava/floor/pong``: the bare echo of ``eava bench``
+(``experiments.echo``), no robot.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ PREFIX = "eava"
 DEFAULT_ROBOT = "lwr"
 SERVER_ENDPOINT = "tcp/127.0.0.1:7447"  # where the robot server listens by default
 MODES = ("peer", "client", "router")
+FLOOR_LEGS = ("ping", "pong")  # bench -> echo, echo -> bench
 
 _ID = re.compile(r"[a-z0-9_-]+")
 
@@ -51,6 +53,13 @@ def truth_key(robot: str = DEFAULT_ROBOT) -> str:
 def liveliness_key(robot: str = DEFAULT_ROBOT, role: str = "server") -> str:
     """Key of a process's liveliness token, e.g. ``eava/lwr/alive/server``."""
     return f"{PREFIX}/{_check_id('robot id', robot)}/alive/{_check_id('role', role)}"
+
+
+def floor_key(leg: str) -> str:
+    """Key of one leg of the bare-echo benchmark: ``ping`` (to the echo) or ``pong`` (back)."""
+    if leg not in FLOOR_LEGS:
+        raise ValueError(f"floor leg {leg!r}: expected one of {', '.join(FLOOR_LEGS)}")
+    return f"{PREFIX}/floor/{leg}"
 
 
 def _endpoints(kind: str, value: str | Sequence[str] | None) -> list[str]:

@@ -25,10 +25,11 @@ from typing import Any
 import numpy as np
 
 from protocol import keys
+from protocol.errors import ConfigError
 from protocol.robot import DT
 from sim_server.fri_front import DEFAULT_REMOTE, PERFECT_CYCLES, FriFrontend
 from sim_server.plant import Plant
-from sim_server.scenarios import ConfigError, load_scenario
+from sim_server.scenarios import load_scenario
 from sim_server.server import LinkQuality, SimServer
 
 PROG = "eava sim"

@@ -35,7 +35,8 @@ import mujoco
 import numpy as np
 
 from protocol.robot import DT, JOINT_NAMES, N_JOINTS, limits
-from sim_server.scenarios import PlantConfig, build_model, true_parameters
+from sim_server.plant_model import build_model, true_parameters
+from sim_server.scenarios import PlantConfig
 
 HOLD_STIFFNESS = 1000.0  # [Nm/rad] position hold after a stop (KRC joint-impedance order)
 HOLD_DAMPING = 30.0  # [Nm s/rad] added to the joints' viscous friction while holding

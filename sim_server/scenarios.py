@@ -1,12 +1,12 @@
 """Plant scenarios: payload, non-parametric effects and disturbances, parsed from plain dicts.
 
 The dicts are the ``plant`` section of a JSON experiment config. Every dataclass is frozen and
-validated at construction; ``from_dict`` refuses unknown keys and reports errors by their dotted
-path (``plant.payload.mass: must be > 0, got -1``). Vectors are stored as tuples of floats so the
-configs compare and hash by value.
+validated at construction; ``from_dict`` refuses unknown keys and reports errors as a
+``ConfigError`` naming the dotted path (``config field 'plant.payload.mass': must be > 0, got
+-1``). Vectors are stored as tuples of floats so the configs compare and hash by value.
+``load_scenario`` reads what the robot server needs of an experiment file.
 
-``build_model`` turns a config into the simulated robot (one MJCF file; the payload is added with
-``MjSpec``), ``true_parameters`` reads the plant's inertial parameters back out of MuJoCo.
+``sim_server.plant_model`` turns a config into the simulated robot.
 """
 
 from __future__ import annotations
@@ -14,25 +14,15 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import MISSING, asdict, dataclass, field, fields, replace
-from typing import Any
+from typing import Any, ClassVar, Self, TypeVar
 
-import mujoco
 import numpy as np
 
-from protocol.robot import FLANGE_BODY, JOINT_NAMES, LINK_NAMES, LWR4PLUS_XML, N_JOINTS
+from protocol.errors import ConfigError
+from protocol.robot import LINK_NAMES, LWR4PLUS_XML, N_JOINTS
 
-PAYLOAD_BODY = "payload"
 PUSH_PROFILES = ("half_sine", "rect")
-N_PARAMS = 10  # inertial parameters per link
-
-
-class ConfigError(ValueError):
-    """A bad config value. ``field``: dotted path of the value; ``reason``: what is wrong."""
-
-    def __init__(self, path: str, reason: str) -> None:
-        super().__init__(f"{path}: {reason}")
-        self.field = path
-        self.reason = reason
+T = TypeVar("T")
 
 
 # --- value checks (each returns the normalized value or raises ConfigError) -----------------
@@ -73,8 +63,9 @@ def _vector(
     return tuple(check(f"{name}[{i}]", x) for i, x in enumerate(v))
 
 
-def _from_dict(cls: type, d: Any, path: str) -> Any:
-    """Build dataclass ``cls`` from mapping ``d``; errors are re-raised under ``path``."""
+def _check_keys(cls: type, d: Any, path: str) -> None:
+    """``d`` is a mapping of ``cls``'s field names with every field without a default
+    (ConfigError under ``path`` otherwise)."""
     if not isinstance(d, Mapping):
         raise ConfigError(path, f"must be an object, got {d!r}")
     known = {f.name for f in fields(cls)}
@@ -87,10 +78,20 @@ def _from_dict(cls: type, d: Any, path: str) -> Any:
     missing = [k for k in required if k not in d]
     if missing:
         raise ConfigError(path, f"missing key(s) {missing}")
+
+
+def _construct(cls: type[T], path: str, **kw: Any) -> T:
+    """``cls(**kw)``; a ConfigError is re-raised under ``path``."""
     try:
-        return cls(**d)
+        return cls(**kw)
     except ConfigError as e:  # field paths start with the class name; swap in the config path
         raise ConfigError(path + e.field.removeprefix(cls.__name__), e.reason) from None
+
+
+def _from_dict(cls: type[T], d: Any, path: str) -> T:
+    """Build dataclass ``cls`` from mapping ``d``; errors are re-raised under ``path``."""
+    _check_keys(cls, d, path)
+    return _construct(cls, path, **d)
 
 
 def _checked(obj: Any, **values: Any) -> None:
@@ -99,14 +100,26 @@ def _checked(obj: Any, **values: Any) -> None:
         object.__setattr__(obj, k, v)
 
 
+class _Section:
+    """``from_dict`` for a section dataclass; PATH: its default config path."""
+
+    PATH: ClassVar[str]
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], path: str | None = None) -> Self:
+        """Parse the section at ``path`` (default ``PATH``); ConfigError names a bad field."""
+        return _from_dict(cls, d, cls.PATH if path is None else path)
+
+
 # --- scenario pieces ---------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
-class Payload:
+class Payload(_Section):
     """Rigid box at the flange. mass [kg]; pos: its centre in the link-7 frame [m]; size: box
     half-sizes [m]. Defaults: the paper's unknown payload (~1.37 kg a few cm beyond the flange)."""
 
+    PATH: ClassVar[str] = "plant.payload"
     mass: float = 1.37
     pos: tuple[float, ...] = (0.0, 0.0, 0.05)
     size: tuple[float, ...] = (0.04, 0.04, 0.04)
@@ -132,16 +145,13 @@ class Payload:
         k = self.mass / 3.0
         return (k * (b * b + c * c), k * (a * a + c * c), k * (a * a + b * b))
 
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any], path: str = "plant.payload") -> Payload:
-        return _from_dict(cls, d, path)
-
 
 @dataclass(frozen=True)
-class Friction:
+class Friction(_Section):
     """Joint friction. viscous [Nm s/rad] (MuJoCo joint damping, integrated implicitly);
     coulomb [Nm] (MuJoCo frictionloss, a soft dry-friction constraint). A scalar is broadcast."""
 
+    PATH: ClassVar[str] = "plant.friction"
     viscous: tuple[float, ...] = (0.0,) * N_JOINTS
     coulomb: tuple[float, ...] = (0.0,) * N_JOINTS
 
@@ -156,15 +166,12 @@ class Friction:
             ),
         )
 
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any], path: str = "plant.friction") -> Friction:
-        return _from_dict(cls, d, path)
-
 
 @dataclass(frozen=True)
-class Noise:
+class Noise(_Section):
     """White Gaussian measurement noise. q_std [rad]; dq_std [rad/s]."""
 
+    PATH: ClassVar[str] = "plant.noise"
     q_std: float = 0.0
     dq_std: float = 0.0
 
@@ -175,19 +182,16 @@ class Noise:
             dq_std=_nonneg("Noise.dq_std", self.dq_std),
         )
 
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any], path: str = "plant.noise") -> Noise:
-        return _from_dict(cls, d, path)
-
 
 @dataclass(frozen=True)
-class Impulse:
+class Impulse(_Section):
     """Rectangular torque pulse added at one joint (the paper's artificial motor-command torques).
 
     joint: 1-based joint index (1..7); t0: start [s]; duration [s]; torque [Nm] (signed).
     Active on ticks k with t0 <= k*DT < t0 + duration (see ``Plant``).
     """
 
+    PATH: ClassVar[str] = "impulse"
     joint: int
     t0: float
     duration: float
@@ -205,13 +209,9 @@ class Impulse:
             torque=_number("Impulse.torque", self.torque),
         )
 
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any], path: str = "impulse") -> Impulse:
-        return _from_dict(cls, d, path)
-
 
 @dataclass(frozen=True)
-class Push:
+class Push(_Section):
     """Cartesian force on a body at its frame origin (a human push), applied via xfrc_applied.
 
     body: a link name (``link4`` is the elbow); t0: start [s]; duration [s]; force: peak force in
@@ -219,6 +219,7 @@ class Push:
     or ``rect`` (constant F). ``Plant`` samples the profile at the middle of each 1 ms tick.
     """
 
+    PATH: ClassVar[str] = "push"
     body: str
     t0: float
     duration: float
@@ -238,10 +239,6 @@ class Push:
             duration=_positive("Push.duration", self.duration),
             force=_vector("Push.force", self.force, 3),
         )
-
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any], path: str = "push") -> Push:
-        return _from_dict(cls, d, path)
 
 
 @dataclass(frozen=True)
@@ -285,12 +282,7 @@ class PlantConfig:
     def from_dict(cls, d: Mapping[str, Any], path: str = "plant") -> PlantConfig:
         """Parse the ``plant`` section. Missing keys take the defaults; ``payload: null`` (or
         absent) is the bare arm, ``payload: {}`` the paper's default payload."""
-        if not isinstance(d, Mapping):
-            raise ConfigError(path, f"must be an object, got {d!r}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ConfigError(path, f"unknown key(s) {unknown}; allowed {sorted(known)}")
+        _check_keys(cls, d, path)
         kw: dict[str, Any] = {}
         if d.get("payload") is not None:
             kw["payload"] = Payload.from_dict(d["payload"], f"{path}.payload")
@@ -306,10 +298,7 @@ class PlantConfig:
                 kw[name] = tuple(
                     item.from_dict(x, f"{path}.{name}[{i}]") for i, x in enumerate(items)
                 )
-        try:
-            return cls(armature=d.get("armature", (0.0,) * N_JOINTS), **kw)
-        except ConfigError as e:
-            raise ConfigError(path + e.field.removeprefix(cls.__name__), e.reason) from None
+        return _construct(cls, path, armature=d.get("armature", (0.0,) * N_JOINTS), **kw)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-dict form (JSON-ready); ``from_dict(to_dict())`` round-trips."""
@@ -318,98 +307,6 @@ class PlantConfig:
     def ideal(self) -> PlantConfig:
         """This config with friction, armature and noise off; payload and disturbances kept."""
         return replace(self, friction=Friction(), armature=(0.0,) * N_JOINTS, noise=Noise())
-
-
-# --- model ---------------------------------------------------------------------------------
-
-
-def build_model(cfg: PlantConfig) -> mujoco.MjModel:
-    """Compile the LWR IV+ MJCF with the scenario's payload, armature and joint friction."""
-    spec = mujoco.MjSpec.from_file(str(LWR4PLUS_XML))
-    if cfg.payload is not None:
-        p = cfg.payload
-        body = spec.body(FLANGE_BODY).add_body(
-            name=PAYLOAD_BODY,
-            pos=list(p.pos),
-            mass=p.mass,
-            ipos=[0.0, 0.0, 0.0],  # uniform box: COM at its centre
-            iquat=[1.0, 0.0, 0.0, 0.0],
-            inertia=list(p.inertia),
-            explicitinertial=True,
-        )
-        body.add_geom(
-            type=mujoco.mjtGeom.mjGEOM_BOX,
-            size=list(p.size),
-            contype=0,
-            conaffinity=0,
-            density=0.0,  # the inertial above is the payload's only mass
-            rgba=[0.2, 0.6, 0.9, 1.0],
-        )
-    for i, name in enumerate(JOINT_NAMES):
-        j = spec.joint(name)
-        j.armature = cfg.armature[i]
-        j.damping = [cfg.friction.viscous[i], 0.0, 0.0]  # [linear, polynomial terms] in MuJoCo 4
-        j.frictionloss = cfg.friction.coulomb[i]
-    return spec.compile()
-
-
-def _quat_mat(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a unit quaternion (w, x, y, z)."""
-    r = np.empty(9)
-    mujoco.mju_quat2Mat(r, np.asarray(q, dtype=float))
-    return r.reshape(3, 3)
-
-
-def _moving_links(model: mujoco.MjModel) -> list[int]:
-    """Body ids of the moving links, base to flange (one 1-dof joint each)."""
-    ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in LINK_NAMES]
-    if min(ids) < 0 or any(model.body_jntnum[b] != 1 for b in ids):
-        raise ValueError(f"model must have bodies {LINK_NAMES} with one joint each")
-    return ids
-
-
-def true_parameters(model: mujoco.MjModel) -> np.ndarray:
-    """The plant's inertial parameters, (70,) = 7 links x [m, m c_x, m c_y, m c_z, Ixx, Ixy, Iyy,
-    Ixz, Iyz, Izz] (Pinocchio's order), first moment and inertia about the link's body-frame
-    origin in the body frame. Jointless descendants (the payload) are merged into their link.
-    """
-    links = _moving_links(model)
-    out = np.zeros((N_JOINTS, N_PARAMS))
-    # Pose of every body in its owning link's frame: (link index, R, p), walking down the tree.
-    owner: dict[int, tuple[int, np.ndarray, np.ndarray]] = {
-        b: (i, np.eye(3), np.zeros(3)) for i, b in enumerate(links)
-    }
-    for b in range(1, model.nbody):  # parents precede children in MuJoCo's body order
-        par = int(model.body_parentid[b])
-        if b in owner or par not in owner:
-            continue
-        if model.body_jntnum[b] != 0:
-            raise ValueError(f"body {b} has joints but is not one of {LINK_NAMES}")
-        i, R_par, p_par = owner[par]
-        owner[b] = (
-            i,
-            R_par @ _quat_mat(model.body_quat[b]),
-            p_par + R_par @ model.body_pos[b],
-        )
-    for b, (i, R_b, p_b) in owner.items():
-        m = float(model.body_mass[b])
-        c = p_b + R_b @ model.body_ipos[b]  # COM in the link frame
-        R = R_b @ _quat_mat(model.body_iquat[b])  # principal axes in the link frame
-        # Steiner: I_origin = R diag(I) R^T + m (|c|^2 1 - c c^T)
-        inertia = R @ np.diag(model.body_inertia[b]) @ R.T + m * (
-            c @ c * np.eye(3) - np.outer(c, c)
-        )
-        out[i] += [
-            m,
-            *(m * c),
-            inertia[0, 0],
-            inertia[0, 1],
-            inertia[1, 1],
-            inertia[0, 2],
-            inertia[1, 2],
-            inertia[2, 2],
-        ]
-    return out.reshape(-1)
 
 
 # --- experiment files (read by the robot server without the experiments package) ----------

@@ -39,10 +39,19 @@ def test_keys_are_distinct_and_valid_zenoh_key_expressions() -> None:
         keys.truth_key(),
         keys.liveliness_key(role="server"),
         keys.liveliness_key(role="daemon"),
+        keys.floor_key("ping"),
+        keys.floor_key("pong"),
     ]
     assert len(set(made)) == len(made)
     for k in made:
         assert str(zenoh.KeyExpr(k)) == k
+
+
+def test_floor_keys_of_the_bare_echo() -> None:
+    assert keys.floor_key("ping") == "eava/floor/ping"
+    assert keys.floor_key("pong") == "eava/floor/pong"
+    with pytest.raises(ValueError, match=r"^floor leg 'pang': expected one of ping, pong"):
+        keys.floor_key("pang")
 
 
 @pytest.mark.parametrize(

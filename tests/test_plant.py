@@ -15,15 +15,8 @@ import pytest
 
 from protocol.robot import DT, LWR4PLUS_XML, N_JOINTS, limits
 from sim_server.plant import Plant, gravity_at
-from sim_server.scenarios import (
-    Friction,
-    Impulse,
-    Noise,
-    Payload,
-    PlantConfig,
-    Push,
-    true_parameters,
-)
+from sim_server.plant_model import true_parameters
+from sim_server.scenarios import Friction, Impulse, Noise, Payload, PlantConfig, Push
 
 Q0 = np.array([0.0, 0.5, 0.0, -1.2, 0.0, 0.8, 0.0])
 PAYLOAD = PlantConfig(payload=Payload())

@@ -24,7 +24,6 @@ from simproc import SimProcess
 from experiments.transport import free_port
 from protocol import keys, wire
 from protocol.messages import CommandMode, JointState, Quality, SessionState, TorqueCommand
-from sim_server.clock import Clock
 from sim_server.plant import Plant
 from sim_server.scenarios import PlantConfig
 from sim_server.server import LinkQuality
@@ -96,38 +95,6 @@ class Client:
 
     def close(self) -> None:
         self.session.close()
-
-
-class FakeTime:
-    """An injectable monotonic clock [ns]; sleeping advances it."""
-
-    def __init__(self) -> None:
-        self.ns = 0
-
-    def __call__(self) -> int:
-        self.ns += 1_000  # each reading costs 1 us
-        return self.ns
-
-    def sleep(self, s: float) -> None:
-        self.ns += int(s * 1e9)
-
-
-def test_clock_keeps_absolute_deadlines_and_counts_late_and_missed() -> None:
-    ft = FakeTime()
-    clock = Clock(1_000_000, clock=ft, sleep=ft.sleep)
-    first = clock.next_ns
-    for k in range(1, 4):
-        assert clock.wait() < 10_000
-        assert clock.next_ns == first + k * 1_000_000  # next += period, not now + period
-    assert (clock.late, clock.missed) == (0, 0)
-    deadline = clock.next_ns
-    ft.ns = deadline + 2_300_000  # the cycle overran by 2.3 periods: two deadlines skipped
-    clock.wait()
-    assert (clock.late, clock.missed) == (1, 2) and clock.next_ns == deadline + 3_000_000
-    deadline = clock.next_ns
-    ft.ns = deadline + 1_800_000  # 0.2 periods left before the next one: skipped as well
-    clock.wait()
-    assert (clock.late, clock.missed) == (2, 4) and clock.next_ns == deadline + 3_000_000
 
 
 def test_link_quality_from_answer_rate_and_latency() -> None:
