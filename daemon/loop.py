@@ -62,9 +62,9 @@ import numpy as np
 
 from daemon.control.controller import AdaptiveController
 from daemon.control.model import NominalModel
+from daemon.diagnostics import telemetry_record
 from daemon.endpoint import Endpoint
 from daemon.errors import LifecycleError, LoopError, WatchdogTimeout
-from daemon.gate import REASONS as GATE_REASONS
 from daemon.gate import PlausibilityGate
 from daemon.lifecycle import FlightRecorder, Lifecycle
 from daemon.safety import SafetyChain
@@ -418,20 +418,14 @@ class ControlLoop:
 
     def _push_telemetry(self, state: JointState, compute_ns: int, t: float) -> None:
         """One record: t [s] is the controller's time (cycles since CMD x period)."""
-        d = self.controller.diag
-        counts = self.gate.counts
-        self.telemetry.push({
-            "t": t, "q": state.q, "dq": state.dq, "q_d": d.q_d, "dq_d": d.dq_d, "s": d.s,
-            "tau": d.tau, "E": d.E, "E_star": d.E_star, "sigma": d.sigma, "y_tilde": d.y_tilde,
-            "psi": d.psi, "psi_star": d.psi_star, "dDM": d.dDM, "pi_hat": d.pi_hat,
+        self.telemetry.push(telemetry_record(
+            t, state, self.controller.diag, self.gate.counts,
             # rtt_us: the daemon's side of the round trip (state received -> command sent) of
             # the previous tick; the full round trip is measured by the robot server
-            "compute_us": compute_ns * 1e-3, "rtt_us": self._answer_ns * 1e-3, "late": 0,
-            "missed": self.summary.watchdog_faults, "safety_flags": self.safety.last_flags,
-            "session_state": int(state.state), "quality": int(state.quality),
-            "gate_rejected": self.gate.rejected,
-            **{f"gate_{r}": counts[r] for r in GATE_REASONS},
-        })
+            compute_us=compute_ns * 1e-3, rtt_us=self._answer_ns * 1e-3, late=0,
+            missed=self.summary.watchdog_faults, safety_flags=self.safety.last_flags,
+            gate_rejected=self.gate.rejected,
+        ))
 
     # --- the loop --------------------------------------------------------------------------
 

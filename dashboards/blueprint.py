@@ -2,7 +2,7 @@
 
 Tabs: blending (E*, σ, ψ, ψ*, E), adaptation (m̂, π̂, ΔD_M, ỹ), tracking (q̃, s, τ with ±τ_max),
 timing (compute, rtt, late, missed, status), 3D (the arm at q, ghost at q_d). Entity paths are
-those of ``daemon.telemetry``.
+those of the schema, ``daemon.diagnostics``.
 """
 
 from __future__ import annotations
@@ -10,31 +10,39 @@ from __future__ import annotations
 import rerun as rr
 import rerun.blueprint as rrb
 
-from daemon.telemetry import ARM, M_HAT, PI_HAT, TAU_LIMIT, joint_paths
+from daemon.diagnostics import ARM, FIELDS
 from protocol.robot import JOINT_NAMES, LINK_NAMES
 
 
-def _series(name: str, *contents: str) -> rrb.TimeSeriesView:
-    return rrb.TimeSeriesView(name=name, origin="/", contents=list(contents))
+def _series(name: str, *fields: str) -> rrb.TimeSeriesView:
+    """A time series view of the schema's fields (every joint or link of each)."""
+    return rrb.TimeSeriesView(name=name, origin="/", contents=[FIELDS[f].query() for f in fields])
+
+
+def _paths(field: str) -> list[str]:
+    return FIELDS[field].paths()
 
 
 def _blending() -> rrb.Container:
     return rrb.Vertical(
-        _series("E* — eAVA weight (16)", "blending/E_star/**"),
-        _series("σ — internal state (12)", "blending/sigma/**"),
-        _series("ψ, ψ* — uncertainty measure (18)–(19)", "blending/psi", "blending/psi_star"),
-        _series("E — AVA weight (10)", "blending/E/**"),
+        _series("E* — eAVA weight (16)", "E_star"),
+        _series("σ — internal state (12)", "sigma"),
+        _series("ψ, ψ* — uncertainty measure (18)–(19)", "psi", "psi_star"),
+        _series("E — AVA weight (10)", "E"),
         name="blending",
     )
 
 
 def _adaptation() -> rrb.Container:
-    per_link = [_series(f"π̂ {link}", f"{PI_HAT}/{link}") for link in LINK_NAMES]
+    per_link = [
+        rrb.TimeSeriesView(name=f"π̂ {link}", origin="/", contents=[path])
+        for link, path in zip(LINK_NAMES, _paths("pi_hat"), strict=True)
+    ]
     return rrb.Horizontal(
         rrb.Vertical(
-            _series("m̂ — estimated link masses [kg]", f"{M_HAT}/**"),
-            _series("ΔD_M — parameter update (5)", "adaptation/dDM"),
-            _series("ỹ — prediction error [Nm]", "adaptation/y_tilde/**"),
+            _series("m̂ — estimated link masses [kg]", "m_hat"),
+            _series("ΔD_M — parameter update (5)", "dDM"),
+            _series("ỹ — prediction error [Nm]", "y_tilde"),
         ),
         rrb.Grid(*per_link, grid_columns=2, name="π̂ per link"),
         column_shares=[1, 1],
@@ -44,12 +52,12 @@ def _adaptation() -> rrb.Container:
 
 def _tracking() -> rrb.Container:
     tau = [
-        _series(f"τ {j} [Nm]", f"tracking/tau/{j}", lim)
-        for j, lim in zip(JOINT_NAMES, joint_paths(TAU_LIMIT), strict=True)
+        rrb.TimeSeriesView(name=f"τ {j} [Nm]", origin="/", contents=[path, lim])
+        for j, path, lim in zip(JOINT_NAMES, _paths("tau"), _paths("tau_limit"), strict=True)
     ]
     return rrb.Vertical(
-        _series("q̃ = q − q_d [rad]", "tracking/q_tilde/**"),
-        _series("s — sliding variable [rad/s]", "tracking/s/**"),
+        _series("q̃ = q − q_d [rad]", "q_tilde"),
+        _series("s — sliding variable [rad/s]", "s"),
         rrb.Grid(*tau, grid_columns=4, name="τ with ±τ_max"),
         row_shares=[1, 1, 2],
         name="tracking",
@@ -57,10 +65,11 @@ def _tracking() -> rrb.Container:
 
 
 def _timing() -> rrb.Container:
+    status = [f.name for f in FIELDS.values() if f.group == "status"]
     return rrb.Vertical(
-        _series("compute, rtt [µs]", "timing/compute_us", "timing/rtt_us"),
-        _series("late, missed [ticks]", "timing/late", "timing/missed"),
-        _series("safety flags, session state, quality", "status/**"),
+        _series("compute, rtt [µs]", "compute_us", "rtt_us"),
+        _series("late, missed [ticks]", "late", "missed"),
+        _series("safety flags, session state, quality", *status),
         name="timing",
     )
 

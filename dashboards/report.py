@@ -21,6 +21,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure  # Agg canvas, no pyplot state
 
+from daemon.diagnostics import JOINT_COLORS
 from protocol.robot import JOINT_NAMES, N_JOINTS
 
 #: metrics.json keys, in table order (the contract's names).
@@ -44,7 +45,7 @@ METRIC_KEYS = (
     "max_tau_dyn_norm",
 )
 
-_JOINT_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2")
+_JOINT_COLORS = tuple("#{:02x}{:02x}{:02x}".format(*rgb) for rgb in JOINT_COLORS)  # the viewer's
 _RUN_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#17becf")
 _DPI = 120
 

@@ -119,7 +119,7 @@ def lockstep_inproc(seconds: float = 4.0) -> float:
 
 
 def telemetry_cost() -> dict[str, Any]:
-    from daemon.telemetry import bench_push
+    from experiments.telemetry_bench import bench_push
 
     return {"off": bench_push("off", n=2000), "save": bench_push("save", n=2000)}
 

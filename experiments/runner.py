@@ -110,7 +110,7 @@ def run_experiment(
         from dashboards.blueprint import default_blueprint
 
         telemetry = Telemetry(rerun, app_id=f"eava-{exp.name}-{controller}",
-                              blueprint=default_blueprint())
+                              blueprint=default_blueprint(), nominal=nominal)
     endpoint = InprocEndpoint(plant, dt_ns=cycle_ms * 1_000_000, cycle_steps=cycle_ms)
     loop = ControlLoop(endpoint, ctrl, experiment_safety(), trace=rec,
                        telemetry=telemetry, on_enter=CmdEntry(exp.task))

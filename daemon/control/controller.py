@@ -16,29 +16,12 @@ import numpy as np
 
 from daemon.control.ava import Blending, GlobalAction, uncertainty
 from daemon.control.config import ControllerConfig
-from daemon.control.model import N_PARAMS, NominalModel
+from daemon.control.model import NominalModel
 from daemon.control.natural import NaturalAdaptation
 from daemon.control.regressors import FilteredRegressor, Regressors
 from daemon.control.trajectory import Trajectory
+from daemon.diagnostics import Diagnostics  # the schema's CONTROLLER fields
 from protocol.robot import N_JOINTS
-
-
-class Diagnostics:
-    """What the controller computed at the last tick (arrays are replaced, not mutated, each
-    tick: copy or keep the references). Names follow the trace contract."""
-
-    __slots__ = (
-        "t", "q_d", "dq_d", "s", "tau", "E", "E_star", "sigma", "y_tilde", "y", "psi", "psi_star",
-        "dDM", "pi_hat",
-    )
-
-    def __init__(self) -> None:
-        z = np.zeros(N_JOINTS)
-        self.t = 0.0
-        self.q_d = self.dq_d = self.s = self.tau = self.y_tilde = self.y = z
-        self.E = self.E_star = self.sigma = np.ones(N_JOINTS)
-        self.psi = self.psi_star = self.dDM = 0.0
-        self.pi_hat = np.zeros(N_PARAMS)
 
 
 def initial_estimate(nominal: NominalModel, mass_scale: np.ndarray) -> np.ndarray:
