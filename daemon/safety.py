@@ -6,20 +6,22 @@ the simulator front-ends add none, and the loop passes the daemon's nominal grav
 both frames agree). A fallback therefore keeps the arm's gravity support: it sets tau_add, never
 the total torque, to its safe value -D dq (damped, gravity compensated).
 
-One pure function per stage, each returning ``(tau_out, count)`` and never mutating its input:
+The law is written once, on Python floats (on 7-vectors each numpy call costs about a
+microsecond; a tick of the chain on floats costs a few in all), one small pure function per stage:
 
-- ``finite_check``: any non-finite element → the fallback (default zero) for the whole vector;
+- ``finite_check``: any non-finite element (of tau, or of q, dq) → the fallback for the whole
+  vector (default zero; the chain's is ``damped_fallback``, -D dq);
+
+and per joint, each returning ``(tau_out, acted)``:
+
 - ``envelope_guard``: joint-range and speed envelope (law below);
-- ``rate_limit``: at most ``max_delta`` [Nm] change per tick and joint;
-- ``clamp``: ``|tau| <= tau_max`` elementwise.
+- ``rate_limit``: at most ``max_delta`` [Nm] change per tick;
+- ``clamp``: ``|tau| <= tau_max``.
 
-``SafetyChain`` runs them in that order on tau_add (the clamp last, on the total torque
-g_robot + tau_add, so nothing above the torque limit can ever leave) with its limits taken from
-the robot description. The rate limit is a rate [Nm/s]: each tick may change tau_add by
-rate * dt, dt the robot time the tick spans. Its ``apply`` is a fused loop over the
-7 joints on Python floats: on 7-vectors each numpy call costs about a microsecond, the fused loop
-costs a few for the whole chain. The tests check it against the composition of the stage
-functions.
+``SafetyChain`` runs them in that order on tau_add, joint by joint (the clamp last, on the total
+torque g_robot + tau_add, so nothing above the torque limit can ever leave) with its limits taken
+from the robot description. The rate limit is a rate [Nm/s]: each tick may change tau_add by
+rate * dt, dt the robot time the tick spans.
 
 Envelope law, per joint i (q_min, q_max [rad]; margin [rad]; dq_max [rad/s]; d [Nm s/rad];
 f: speed fraction)::
@@ -39,6 +41,7 @@ threshold are smoothed by the rate limiter that follows.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from enum import IntFlag
 from math import isfinite
@@ -77,79 +80,71 @@ class SafetyCounters:
     envelope: int = 0
 
 
+def _finite(xs: Iterable[float]) -> bool:
+    return all(map(isfinite, xs))
+
+
 def finite_check(
-    tau: npt.ArrayLike, *also: npt.ArrayLike, fallback: npt.ArrayLike | None = None
-) -> tuple[np.ndarray, bool]:
-    """``fallback`` (default zero torque) if any element of ``tau`` (or of the arrays in
-    ``also``, e.g. q and dq) is non-finite. Returns (tau_out [Nm], flag: True if replaced)."""
-    tau = np.asarray(tau, dtype=np.float64)
-    ok = bool(np.all(np.isfinite(tau))) and all(bool(np.all(np.isfinite(a))) for a in also)
-    if ok:
-        return tau.copy(), False
-    if fallback is None:
-        return np.zeros_like(tau), True
-    return np.array(fallback, dtype=np.float64), True
+    tau: Sequence[float], *also: Sequence[float], fallback: Sequence[float] | None = None
+) -> tuple[list[float], bool]:
+    """``fallback`` (default zero torque) if any element of ``tau`` (or of the vectors in
+    ``also``, e.g. q and dq) is non-finite. Returns (tau_out [Nm], True if replaced)."""
+    if _finite(tau) and all(map(_finite, also)):
+        return list(tau), False
+    return ([0.0] * len(tau) if fallback is None else list(fallback)), True
 
 
-def damped_fallback(dq: npt.ArrayLike, damping: npt.ArrayLike) -> np.ndarray:
+def damped_fallback(dq: Iterable[float], damping: Iterable[float]) -> list[float]:
     """The fallback tau_add [Nm]: -D dq (zero where dq is not finite). dq [rad/s]; D [Nm s/rad]."""
-    dq = np.asarray(dq, dtype=np.float64)
-    with np.errstate(over="ignore", invalid="ignore"):
-        out = -np.multiply(damping, dq)
-    out[~np.isfinite(dq)] = 0.0
-    return out
-
-
-def clamp(tau: npt.ArrayLike, tau_max: npt.ArrayLike) -> tuple[np.ndarray, int]:
-    """Clamp to ``[-tau_max, tau_max]`` [Nm] elementwise. tau must be finite.
-    Returns (tau_out [Nm], number of elements clamped)."""
-    tau = np.asarray(tau, dtype=np.float64)
-    tau_max = np.asarray(tau_max, dtype=np.float64)
-    out = np.minimum(np.maximum(tau, -tau_max), tau_max)
-    return out, int(np.count_nonzero(np.abs(tau) > tau_max))
-
-
-def rate_limit(
-    tau: npt.ArrayLike, tau_prev: npt.ArrayLike, max_delta: npt.ArrayLike
-) -> tuple[np.ndarray, int]:
-    """Limit the change from ``tau_prev`` to ``max_delta`` [Nm/tick] (>= 0) per joint.
-    Returns (tau_out [Nm], number of elements limited)."""
-    tau = np.asarray(tau, dtype=np.float64)
-    tau_prev = np.asarray(tau_prev, dtype=np.float64)
-    lo = tau_prev - max_delta
-    hi = tau_prev + max_delta
-    out = np.minimum(np.maximum(tau, lo), hi)
-    return out, int(np.count_nonzero((tau > hi) | (tau < lo)))
+    return [-d * v if isfinite(v) else 0.0 for v, d in zip(dq, damping, strict=True)]
 
 
 def envelope_guard(
-    tau: npt.ArrayLike,
-    q: npt.ArrayLike,
-    dq: npt.ArrayLike,
-    q_min: npt.ArrayLike,
-    q_max: npt.ArrayLike,
-    dq_max: npt.ArrayLike,
-    margin: npt.ArrayLike = DEFAULT_MARGIN,
-    damping: npt.ArrayLike = 0.0,
-    speed_fraction: float = DEFAULT_SPEED_FRACTION,
-) -> tuple[np.ndarray, int]:
-    """Joint-range and speed envelope (law in the module docstring).
+    tau: float, q: float, dq: float, q_lo: float, q_hi: float, v_max: float, d: float
+) -> tuple[float, bool]:
+    """One joint's range and speed envelope (law in the module docstring).
 
-    tau [Nm]; q, q_min, q_max [rad]; dq, dq_max [rad/s]; margin [rad]; damping d [Nm s/rad];
-    speed_fraction [-]. Returns (tau_out [Nm], number of joints the guard acted on).
+    tau [Nm]; q [rad]; dq [rad/s]; q_lo, q_hi: where the margins begin, q_min + margin and
+    q_max - margin [rad]; v_max: f * dq_max [rad/s]; d [Nm s/rad].
+    Returns (tau_out [Nm], whether the guard acted).
     """
-    tau = np.asarray(tau, dtype=np.float64)
-    q = np.asarray(q, dtype=np.float64)
-    dq = np.asarray(dq, dtype=np.float64)
-    near_hi = q >= np.subtract(q_max, margin)
-    near_lo = q <= np.add(q_min, margin)
-    removed = (near_hi & (tau > 0.0)) | (near_lo & (tau < 0.0))
-    out = np.where(removed, 0.0, tau)
-    v = np.multiply(speed_fraction, dq_max)
-    damped = (dq > np.where(near_hi, 0.0, v)) | (dq < np.where(near_lo, 0.0, -v))
-    with np.errstate(over="ignore"):  # d * dq may overflow to inf; clamp bounds it later
-        out = np.where(damped, out - np.multiply(damping, dq), out)
-    return out, int(np.count_nonzero(removed | damped))
+    acted = False
+    v_hi = v_max
+    v_lo = -v_max
+    if q >= q_hi:
+        v_hi = 0.0
+        if tau > 0.0:
+            tau = 0.0
+            acted = True
+    if q <= q_lo:
+        v_lo = 0.0
+        if tau < 0.0:
+            tau = 0.0
+            acted = True
+    if dq > v_hi or dq < v_lo:
+        tau -= d * dq  # may overflow to inf; the rate limit and the clamp bound it
+        acted = True
+    return tau, acted
+
+
+def rate_limit(tau: float, prev: float, max_delta: float) -> tuple[float, bool]:
+    """One joint's change from ``prev`` limited to ``max_delta`` [Nm/tick] (>= 0).
+    Returns (tau_out [Nm], whether it was limited)."""
+    if tau > prev + max_delta:
+        return prev + max_delta, True
+    if tau < prev - max_delta:
+        return prev - max_delta, True
+    return tau, False
+
+
+def clamp(tau: float, tau_max: float) -> tuple[float, bool]:
+    """One joint's torque clamped to ``[-tau_max, tau_max]`` [Nm].
+    Returns (tau_out [Nm], whether it was clamped)."""
+    if tau > tau_max:
+        return tau_max, True
+    if tau < -tau_max:
+        return -tau_max, True
+    return tau, False
 
 
 def _joint_param(field: str, value: npt.ArrayLike, *, positive: bool) -> np.ndarray:
@@ -212,21 +207,20 @@ class SafetyChain:
         self.damping = _joint_param("damping", damping, positive=False)
         self.speed_fraction = float(speed_fraction)
 
-        q_hi = self.q_max - self.margin
         q_lo = self.q_min + self.margin
-        v = self.speed_fraction * self.dq_max
+        q_hi = self.q_max - self.margin
+        v_max = self.speed_fraction * self.dq_max
         self._params = tuple(
             zip(
-                q_hi.tolist(),
                 q_lo.tolist(),
-                v.tolist(),
-                (-v).tolist(),
+                q_hi.tolist(),
+                v_max.tolist(),
                 self.damping.tolist(),
                 self.tau_max.tolist(),
-                (-self.tau_max).tolist(),
                 strict=True,
             )
         )
+        self._damping = self.damping.tolist()
         self._rate = self.rate.tolist()
         self._delta_dt = self.dt
         self._delta = self.max_delta.tolist()  # [Nm] per tick of span _delta_dt
@@ -288,57 +282,35 @@ class SafetyChain:
             self._delta_dt = dt
             self._delta = [r * dt for r in self._rate]
         flags = 0
-        add: list[float] | None = None
+        sub = g  # tau_add = tau - sub
         # A finite sum means every element is finite; a non-finite one may be overflow.
         if not (isfinite(sum(t)) and isfinite(sum(ql)) and isfinite(sum(dql))
                 and isfinite(sum(g))):
-            g = [x if isfinite(x) else 0.0 for x in g]
-            state_ok = all(map(isfinite, ql)) and all(map(isfinite, dql))
-            if not (state_ok and all(map(isfinite, t))):
-                add = [-d * vi if isfinite(vi) else 0.0  # the fallback tau_add = -D dq
-                       for vi, d in zip(dql, self.damping.tolist(), strict=True)]
+            g = sub = [x if isfinite(x) else 0.0 for x in g]
+            t, replaced = finite_check(t, ql, dql, fallback=damped_fallback(dql, self._damping))
+            if replaced:  # t is the fallback tau_add itself
+                sub = self._zero7
                 flags = SafetyFlag.NONFINITE.value
                 self.counters.nonfinite += 1
-                if not state_ok:
+                if not (_finite(ql) and _finite(dql)):
                     ql = self._q_rest  # the envelope cannot judge it: at rest mid-range
                     dql = self._dq_rest
-        if add is None:
-            add = [ti - gi for ti, gi in zip(t, g, strict=False)]
         out: list[float] = []
         prev: list[float] = []
         n_env = n_rate = n_clamp = 0
         # strict=False: all sequences have N_JOINTS elements (checked above and in __init__).
-        for x, gi, qi, vi, p, m, (q_hi, q_lo, v_hi, v_lo, d, c_hi, c_lo) in zip(
-            add, g, ql, dql, self._prev, self._delta, self._params, strict=False
+        for ti, si, gi, qi, vi, p, m, (q_lo, q_hi, v_max, d, c) in zip(
+            t, sub, g, ql, dql, self._prev, self._delta, self._params, strict=False
         ):
-            acted = False  # envelope
-            if qi >= q_hi:
-                v_hi = 0.0
-                if x > 0.0:
-                    x = 0.0
-                    acted = True
-            if qi <= q_lo:
-                v_lo = 0.0
-                if x < 0.0:
-                    x = 0.0
-                    acted = True
-            if vi > v_hi or vi < v_lo:
-                x -= d * vi
-                acted = True
+            x = ti - si
+            x, acted = envelope_guard(x, qi, vi, q_lo, q_hi, v_max, d)
             if acted:
                 n_env += 1
-            if x > p + m:  # rate
-                x = p + m
+            x, acted = rate_limit(x, p, m)
+            if acted:
                 n_rate += 1
-            elif x < p - m:
-                x = p - m
-                n_rate += 1
-            x += gi  # the total torque
-            if x > c_hi:  # clamp
-                x = c_hi
-                n_clamp += 1
-            elif x < c_lo:
-                x = c_lo
+            x, acted = clamp(x + gi, c)  # on the total torque
+            if acted:
                 n_clamp += 1
             out.append(x)
             prev.append(x - gi)

@@ -1,5 +1,6 @@
-"""Safety chain: each stage on closed-form cases, the chain against the stage composition, and
-the invariant that whatever goes in, a finite torque within the limits comes out."""
+"""Safety chain: each per-joint stage on closed-form cases, the chain on hand-computed ticks, and
+its properties: whatever goes in, a finite torque within the limits comes out; the rate bound
+holds; the envelope never pushes further into a limit."""
 
 from __future__ import annotations
 
@@ -36,31 +37,10 @@ finite_vec = arrays(np.float64, N_JOINTS, elements=st.floats(-1e300, 1e300))
 torque_vec = arrays(np.float64, N_JOINTS, elements=st.floats(-400.0, 400.0))
 q_vec = arrays(np.float64, N_JOINTS, elements=st.floats(-3.5, 3.5))
 dq_vec = arrays(np.float64, N_JOINTS, elements=st.floats(-5.0, 5.0))
+gravity_vec = torque_vec.map(lambda g: np.clip(g, -LIM.tau_max, LIM.tau_max))  # within limits
 
 
-def guard(tau, q, dq, margin=0.1, damping=2.0, speed_fraction=0.9):
-    return envelope_guard(
-        tau, q, dq, LIM.q_min, LIM.q_max, LIM.dq_max, margin, damping, speed_fraction
-    )
-
-
-def composed(chain: SafetyChain, tau, q, dq, prev, g=Z, max_delta=None):
-    """The chain as the composition of the stage functions (the oracle for the fused loop), in
-    the robot's torque frame: (total torque out, tau_add out)."""
-    g = np.where(np.isfinite(g), g, 0.0)
-    with np.errstate(invalid="ignore", over="ignore"):
-        add = np.asarray(tau, dtype=float) - g
-    t, zeroed = finite_check(add, q, dq, fallback=damped_fallback(dq, chain.damping))
-    if zeroed and not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
-        q, dq = MID, Z  # the chain skips the envelope on a non-finite state
-    lim = (LIM.q_min, LIM.q_max, LIM.dq_max)
-    t, _ = envelope_guard(t, q, dq, *lim, chain.margin, chain.damping, chain.speed_fraction)
-    t, _ = rate_limit(t, prev, chain.max_delta if max_delta is None else max_delta)
-    out = clamp(g + t, LIM.tau_max)[0]
-    return out, out - g
-
-
-# finite_check
+# finite_check, damped_fallback
 
 
 def test_finite_check_passes_finite_torque_unchanged():
@@ -82,119 +62,109 @@ def test_finite_check_zeroes_whole_vector_on_one_non_finite_element(bad):
 def test_finite_check_zeroes_torque_on_non_finite_state():
     q = Z.copy()
     q[0] = np.nan
-    out, flag = finite_check(np.ones(7), q, Z)
+    tau = np.ones(7)
+    out, flag = finite_check(tau, q, Z)
     assert flag
     np.testing.assert_array_equal(out, Z)
+    np.testing.assert_array_equal(tau, np.ones(7))  # the input untouched
 
 
-def test_finite_check_does_not_mutate_input():
-    tau = np.full(7, np.nan)
-    finite_check(tau)
-    assert np.all(np.isnan(tau))
+def test_finite_check_answers_the_fallback_given():
+    out, flag = finite_check([1.0, np.inf], fallback=[-2.0, 3.0])
+    assert flag
+    assert out == [-2.0, 3.0]
+
+
+def test_damped_fallback_is_minus_d_dq_and_zero_where_dq_is_not_finite():
+    out = damped_fallback([0.5, -2.0, np.nan, np.inf], [2.0, 3.0, 4.0, 5.0])
+    assert out == [-1.0, 6.0, 0.0, 0.0]
 
 
 # clamp
 
 
-def test_clamp_limits_each_element_and_counts():
-    tau = LIM.tau_max * np.array([2.0, -2.0, 1.0, -1.0, 0.5, 0.0, -0.99])
-    out, n = clamp(tau, LIM.tau_max)
-    expected = LIM.tau_max * np.array([1.0, -1.0, 1.0, -1.0, 0.5, 0.0, -0.99])
-    np.testing.assert_array_equal(out, expected)
-    assert n == 2
-
-
-def test_clamp_handles_huge_values():
-    out, n = clamp(np.full(7, -1e300), LIM.tau_max)
-    np.testing.assert_array_equal(out, -LIM.tau_max)
-    assert n == 7
+@pytest.mark.parametrize(
+    ("tau", "expected", "acted"),
+    [(2.0, 1.0, True), (-2.0, -1.0, True), (1.0, 1.0, False), (-1.0, -1.0, False),
+     (0.5, 0.5, False), (-0.99, -0.99, False), (1e300, 1.0, True), (-np.inf, -1.0, True)],
+)
+def test_clamp_limits_the_torque_and_says_when(tau, expected, acted):
+    assert clamp(tau, 1.0) == (expected, acted)
 
 
 # rate_limit
 
 
-def test_rate_limit_limits_step_to_max_delta():
-    prev = np.full(7, 10.0)
-    tau = np.array([20.0, 0.0, 10.5, 9.5, 11.0, 10.0, 1e300])
-    out, n = rate_limit(tau, prev, 1.0)
-    np.testing.assert_array_equal(out, [11.0, 9.0, 10.5, 9.5, 11.0, 10.0, 11.0])
-    assert n == 3
+@pytest.mark.parametrize(
+    ("tau", "expected", "acted"),
+    [(20.0, 11.0, True), (0.0, 9.0, True), (10.5, 10.5, False), (9.5, 9.5, False),
+     (11.0, 11.0, False), (9.0, 9.0, False), (1e300, 11.0, True), (-np.inf, 9.0, True)],
+)
+def test_rate_limit_limits_the_step_to_max_delta(tau, expected, acted):
+    assert rate_limit(tau, 10.0, 1.0) == (expected, acted)
 
 
-def test_rate_limit_per_joint_delta():
-    delta = np.arange(1.0, 8.0)
-    out, n = rate_limit(np.full(7, 100.0), Z, delta)
-    np.testing.assert_array_equal(out, delta)
-    assert n == 7
+@SETTINGS
+@given(st.floats(-1e6, 1e6), st.floats(-1e3, 1e3), st.floats(0.0, 1e3))
+def test_rate_limit_output_is_within_max_delta_of_prev(tau, prev, max_delta):
+    out, acted = rate_limit(tau, prev, max_delta)
+    assert prev - max_delta <= out <= prev + max_delta
+    assert acted == (out != tau)
 
 
 # envelope_guard
 
 
-def test_envelope_guard_passes_torque_inside_range_at_low_speed():
-    tau = np.linspace(-50.0, 50.0, 7)
-    out, n = guard(tau, MID, 0.5 * LIM.dq_max)
-    np.testing.assert_array_equal(out, tau)
-    assert n == 0
-
-
 def test_envelope_guard_removes_torque_toward_upper_limit():
-    q = LIM.q_max - 0.05
-    out, n = guard(np.full(7, 30.0), q, Z)
-    np.testing.assert_array_equal(out, Z)
-    assert n == 7
+    """On each joint of the robot, 0.05 rad into its upper margin: a torque pushing on is cut."""
+    for q_min, q_max, v_max in zip(LIM.q_min, LIM.q_max, 0.9 * LIM.dq_max, strict=True):
+        out = envelope_guard(30.0, q_max - 0.05, 0.0, q_min + 0.1, q_max - 0.1, v_max, 2.0)
+        assert out == (0.0, True)
 
 
-def test_envelope_guard_keeps_torque_away_from_upper_limit():
-    q = LIM.q_max - 0.05
-    out, n = guard(np.full(7, -30.0), q, Z)
-    np.testing.assert_array_equal(out, np.full(7, -30.0))
-    assert n == 0
+# One joint with margins from -1 and 1 rad, damping from 2 rad/s, d = 3 Nm s/rad: by hand.
+@pytest.mark.parametrize(
+    ("tau", "q", "dq", "expected"),
+    [
+        pytest.param(5.0, 0.0, 1.0, (5.0, False), id="inside-slow-untouched"),
+        pytest.param(-5.0, 0.5, -1.9, (-5.0, False), id="inside-slow-negative-untouched"),
+        pytest.param(5.0, 1.0, 0.0, (0.0, True), id="margin-edge-counts"),
+        pytest.param(5.0, np.nextafter(1.0, 0.0), 0.0, (5.0, False), id="just-before-margin"),
+        pytest.param(-5.0, 1.05, 0.0, (-5.0, False), id="upper-torque-away-kept"),
+        pytest.param(0.0, 1.05, 0.25, (-0.75, True), id="upper-motion-toward-damped"),
+        pytest.param(0.0, 1.05, -0.25, (0.0, False), id="upper-slow-motion-away-free"),
+        pytest.param(-5.0, -1.0, 0.0, (0.0, True), id="lower-torque-toward-cut"),
+        pytest.param(5.0, -1.05, 0.0, (5.0, False), id="lower-torque-away-kept"),
+        pytest.param(0.0, -1.05, -0.25, (0.75, True), id="lower-motion-toward-damped"),
+        pytest.param(30.0, 1.5, 0.5, (-1.5, True), id="beyond-limit-cut-and-damped"),
+        pytest.param(10.0, 0.0, 2.5, (2.5, True), id="too-fast-damped"),
+        pytest.param(10.0, 0.0, -2.5, (17.5, True), id="too-fast-backward-damped"),
+        pytest.param(10.0, 0.0, 2.0, (10.0, False), id="at-speed-threshold-free"),
+    ],
+)
+def test_envelope_guard_by_hand(tau, q, dq, expected):
+    assert envelope_guard(tau, q, dq, -1.0, 1.0, 2.0, 3.0) == expected
 
 
-def test_envelope_guard_removes_torque_toward_lower_limit():
-    q = LIM.q_min + 0.05
-    out, _ = guard(np.full(7, -30.0), q, Z)
-    np.testing.assert_array_equal(out, Z)
-    out, _ = guard(np.full(7, 30.0), q, Z)
-    np.testing.assert_array_equal(out, np.full(7, 30.0))
+def test_envelope_guard_acts_on_a_too_fast_joint_even_without_damping():
+    assert envelope_guard(10.0, 0.0, 2.5, -1.0, 1.0, 2.0, 0.0) == (10.0, True)
 
 
-def test_envelope_guard_damps_motion_toward_limit_only():
-    d = np.arange(1.0, 8.0)
-    q = LIM.q_max - 0.05
-    toward = np.full(7, 0.2)
-    out, _ = guard(Z, q, toward, damping=d)
-    np.testing.assert_allclose(out, -d * 0.2)
-    out, _ = guard(Z, q, -toward, damping=d)
-    np.testing.assert_array_equal(out, Z)
-    out, _ = guard(Z, LIM.q_min + 0.05, -toward, damping=d)
-    np.testing.assert_allclose(out, d * 0.2)
-
-
-def test_envelope_guard_applies_beyond_the_limit():
-    q = LIM.q_max + 0.2
-    out, _ = guard(np.full(7, 30.0), q, np.full(7, 0.1), damping=3.0)
-    np.testing.assert_allclose(out, np.full(7, -0.3))
-
-
-def test_envelope_guard_margin_boundary():
-    q = LIM.q_max - 0.1
-    out, _ = guard(np.full(7, 5.0), q, Z, margin=0.1)
-    np.testing.assert_array_equal(out, Z)
-    out, _ = guard(np.full(7, 5.0), np.nextafter(q, -np.inf), Z, margin=0.1)
-    np.testing.assert_array_equal(out, np.full(7, 5.0))
-
-
-def test_envelope_guard_damps_overspeed_anywhere_in_range():
-    dq = 0.95 * LIM.dq_max
-    out, n = guard(np.full(7, 10.0), MID, dq, damping=2.0)
-    np.testing.assert_allclose(out, 10.0 - 2.0 * dq)
-    assert n == 7
-    out, n = guard(np.full(7, 10.0), MID, -dq, damping=2.0)
-    np.testing.assert_allclose(out, 10.0 + 2.0 * dq)
-    out, n = guard(np.full(7, 10.0), MID, 0.85 * LIM.dq_max, damping=2.0)
-    assert n == 0
+@SETTINGS
+@given(
+    st.floats(-1e6, 1e6), st.floats(-2.0, 2.0), st.floats(-10.0, 10.0), st.floats(0.0, 1e3)
+)
+def test_envelope_guard_never_pushes_further_into_a_limit(tau, q, dq, d):
+    """In a margin the torque out points away from the limit, unless it brakes a fast retreat;
+    inside the range at a safe speed the torque passes untouched."""
+    q_lo, q_hi, v_max = -1.0, 1.0, 2.0
+    out, acted = envelope_guard(tau, q, dq, q_lo, q_hi, v_max, d)
+    if q >= q_hi and dq >= -v_max:
+        assert out <= 0.0
+    if q <= q_lo and dq <= v_max:
+        assert out >= 0.0
+    if q_lo < q < q_hi and abs(dq) <= v_max:
+        assert (out, acted) == (tau, False)
 
 
 # SafetyChain
@@ -364,57 +334,67 @@ def test_chain_rejects_bad_config_naming_the_field(kwargs, field):
     arrays(np.float64, N_JOINTS, elements=st.floats(-1.0, 1.0)),
     st.sampled_from([1000.0, 1e5, 1e300]),
     st.sampled_from([None, 0.0, 1e6]),
-    st.lists(st.tuples(any_vec, any_vec, any_vec), min_size=1, max_size=8),
+    st.lists(st.tuples(any_vec, any_vec, any_vec, st.one_of(st.none(), gravity_vec)),
+             min_size=1, max_size=8),
 )
 def test_chain_output_is_finite_and_within_limits_whatever_goes_in(prev, rate, damping, ticks):
+    """Any torque and state, under no gravity or any gravity within the limits."""
     chain = SafetyChain(LIM, rate=rate, damping=damping)
     chain.reset(prev * LIM.tau_max)
-    for tau, q, dq in ticks:
-        out = chain.apply(tau, q, dq)
+    for tau, q, dq, g in ticks:
+        out = chain.apply(tau, q, dq, g)
         assert np.all(np.isfinite(out))
         assert np.all(np.abs(out) <= LIM.tau_max)
 
 
+def test_chain_one_tick_where_every_stage_acts():
+    """By hand, rate 1000 Nm/s over 1 ms (1 Nm a tick), the default damping d = 0.5 tau_max/dq_max:
+    joint 0 passes; 1 pushes into its upper margin (cut to 0); 2 steps by 30 Nm (1 Nm); 3 ramps
+    from 0.5 Nm below its limit (clamped at tau_max); 4 is too fast (-d dq, then 1 Nm)."""
+    chain = SafetyChain(LIM, rate=1000.0)
+    prev = np.zeros(7)
+    prev[3] = LIM.tau_max[3] - 0.5
+    chain.reset(prev)
+    q, dq = MID.copy(), np.zeros(7)
+    q[1] = LIM.q_max[1] - 0.05
+    dq[4] = 0.95 * LIM.dq_max[4]
+    tau = np.array([0.5, 10.0, 30.0, 1e3, 0.0, -0.25, 0.0])
+    out = chain.apply(tau, q, dq, None, 1e-3)
+    np.testing.assert_allclose(out, [0.5, 0.0, 1.0, LIM.tau_max[3], -1.0, -0.25, 0.0])
+    assert chain.last_flags == SafetyFlag.ENVELOPE | SafetyFlag.RATE_LIMITED | SafetyFlag.CLAMPED
+    assert chain.counters == SafetyCounters(nonfinite=0, clamped=1, rate_limited=3, envelope=2)
+
+
 @SETTINGS
 @given(
-    st.lists(
-        st.tuples(
-            st.one_of(torque_vec, finite_vec, any_vec),
-            st.one_of(q_vec, any_vec),
-            st.one_of(dq_vec, any_vec),
-        ),
-        min_size=1,
-        max_size=6,
-    )
+    gravity_vec,
+    st.sampled_from([1e-3, 4e-3]),
+    st.lists(st.tuples(st.one_of(torque_vec, finite_vec), q_vec, dq_vec), min_size=1, max_size=8),
 )
-def test_chain_equals_composition_of_stages(ticks):
-    chain = SafetyChain(LIM, rate=50_000.0)
-    prev = Z
+def test_chain_changes_the_torque_above_gravity_by_at_most_rate_times_dt(g, dt, ticks):
+    """With the robot's gravity steady, no tick moves tau_add by more than rate * dt (the clamp
+    only moves it back toward the last one, which was within the limits)."""
+    chain = SafetyChain(LIM, rate=1000.0)
     for tau, q, dq in ticks:
-        expected, prev = composed(chain, tau, q, dq, prev)
-        out = chain.apply(tau, q, dq)
-        np.testing.assert_array_equal(out, expected)
+        before = chain.tau_prev
+        chain.apply(tau, q, dq, g, dt)  # (the tolerance: (x + g) - g rounds)
+        assert np.all(np.abs(chain.tau_prev - before) <= 1000.0 * dt + 1e-12 * (1 + np.abs(g)))
 
 
 @SETTINGS
 @given(
-    st.lists(
-        st.tuples(
-            st.one_of(torque_vec, any_vec),
-            st.one_of(q_vec, any_vec),
-            st.one_of(dq_vec, any_vec),
-            torque_vec,
-            st.sampled_from([1e-3, 2e-3, 5e-3, 0.1]),
-        ),
-        min_size=1,
-        max_size=6,
-    )
+    gravity_vec,
+    st.lists(st.tuples(st.one_of(torque_vec, finite_vec), q_vec, dq_vec), min_size=1, max_size=8),
 )
-def test_chain_in_the_robot_frame_equals_composition_of_stages(ticks):
-    """With the gravity the robot adds and a per-tick span: the stages act on tau - g."""
-    chain = SafetyChain(LIM, rate=20_000.0)
-    prev = Z
-    for tau, q, dq, g, dt in ticks:
-        expected, prev = composed(chain, tau, q, dq, prev, g, chain.rate * dt)
-        out = chain.apply(tau, q, dq, g, dt)
-        np.testing.assert_array_equal(out, expected)
+def test_chain_never_pushes_further_into_a_limit(g, ticks):
+    """The rate limit off: in a margin, and not braking a fast retreat, the torque above the
+    robot's gravity points away from the limit (or is zero)."""
+    chain = SafetyChain(LIM, rate=1e300)
+    v_max = chain.speed_fraction * LIM.dq_max
+    for tau, q, dq in ticks:
+        chain.apply(tau, q, dq, g)
+        add = chain.tau_prev
+        upper = (q >= LIM.q_max - chain.margin) & (dq >= -v_max)
+        lower = (q <= LIM.q_min + chain.margin) & (dq <= v_max)
+        assert np.all(add[upper] <= 0.0)
+        assert np.all(add[lower] >= 0.0)
