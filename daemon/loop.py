@@ -63,7 +63,7 @@ import numpy as np
 from daemon.control.controller import AdaptiveController
 from daemon.control.model import NominalModel
 from daemon.diagnostics import telemetry_record
-from daemon.endpoint import Endpoint
+from daemon.endpoints import Endpoint
 from daemon.errors import LifecycleError, LoopError, WatchdogTimeout
 from daemon.gate import PlausibilityGate
 from daemon.lifecycle import FlightRecorder, Lifecycle

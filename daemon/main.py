@@ -36,8 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from daemon.endpoint import Endpoint
-from daemon.endpoints import open_endpoint
+from daemon.endpoints import Endpoint, open_endpoint
 from daemon.errors import ConfigError, EndpointError, LoopError
 from daemon.estimate import prior, save_estimate
 from daemon.plan import Plan, make_plan

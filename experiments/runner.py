@@ -23,7 +23,7 @@ import numpy as np
 from daemon.control.controller import AdaptiveController
 from daemon.control.controller import initial_estimate as initial_pi_hat
 from daemon.control.model import NominalModel
-from daemon.endpoint import InprocEndpoint
+from daemon.endpoints import InprocEndpoint
 from daemon.entry import CmdEntry
 from daemon.estimate import load_estimate, prior
 from daemon.estimate import save_estimate as write_estimate

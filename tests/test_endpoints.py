@@ -19,8 +19,8 @@ import pytest
 import zenoh
 
 from daemon.endpoints import open_endpoint, parse_url
-from daemon.endpoints.fri_endpoint import DEFAULT_HOLD_DAMPING, DEFAULT_HOLD_STIFFNESS, FriEndpoint
-from daemon.endpoints.zenoh_endpoint import ZenohEndpoint
+from daemon.endpoints.fri import DEFAULT_HOLD_DAMPING, DEFAULT_HOLD_STIFFNESS, FriEndpoint
+from daemon.endpoints.zenoh import ZenohEndpoint
 from protocol import keys, wire
 from protocol.fri import (
     CMD_SIZE,

@@ -18,8 +18,8 @@ from daemon.control.controller import AdaptiveController
 from daemon.control.model import NominalModel
 from daemon.control.task import Task
 from daemon.control.trajectory import Approach, Trajectory
-from daemon.endpoint import InprocEndpoint
-from daemon.endpoints.fri_endpoint import FriEndpoint
+from daemon.endpoints import InprocEndpoint
+from daemon.endpoints.fri import FriEndpoint
 from daemon.entry import CmdEntry
 from daemon.errors import ConfigError
 from daemon.loop import ControlLoop

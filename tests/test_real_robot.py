@@ -23,8 +23,8 @@ from impair import UdpRelay
 from daemon.control.controller import AdaptiveController
 from daemon.control.trajectory import Trajectory
 from daemon.drill import NonfiniteTorqueDrill
-from daemon.endpoint import InprocEndpoint
-from daemon.endpoints.fri_endpoint import FriEndpoint
+from daemon.endpoints import InprocEndpoint
+from daemon.endpoints.fri import FriEndpoint
 from daemon.loop import ControlLoop
 from experiments.config import load
 from experiments.transport import free_port, run_over_transport

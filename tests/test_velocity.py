@@ -1,4 +1,4 @@
-"""daemon.velocity: backward difference + first-order low-pass, against closed-form signals."""
+"""daemon.endpoints.fri_velocity: backward difference + first-order low-pass, on closed forms."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from daemon.velocity import VelocityEstimator
+from daemon.endpoints.fri_velocity import VelocityEstimator
 from protocol.robot import N_JOINTS
 
 DT = 1e-3

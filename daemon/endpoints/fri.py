@@ -8,7 +8,7 @@ the velocity estimator and only the newest is returned and answered (the others:
 
 MSR -> JointState: seq = sendSeqCount; t_ns = timestamp rounded to ns, made strictly increasing
 (``nonmonotone`` counts the fixes; the box's float32 timestamp loses resolution with uptime:
-61 us at 1000 s); q = msrJntPos; dq estimated from q (``daemon.velocity``, period from
+61 us at 1000 s); q = msrJntPos; dq estimated from q (``fri_velocity``, period from
 desiredMsrSampleTime, reset on a sequence gap: ``gaps``); tau_msr = msrJntTrq;
 tau_ext = estExtJntTrq; state, quality as the MSR's.
 
@@ -42,9 +42,10 @@ import time
 
 import numpy as np
 
+from daemon.endpoints.base import EndpointContext
+from daemon.endpoints.fri_velocity import DEFAULT_CUTOFF_HZ, DEFAULT_MAX_GAP, VelocityEstimator
 from daemon.errors import EndpointError
 from daemon.gate import DEFAULT_MARGIN, DEFAULT_STEP_FACTOR, PositionCheck
-from daemon.velocity import DEFAULT_CUTOFF_HZ, DEFAULT_MAX_GAP, VelocityEstimator
 from protocol.fri import (
     FRI_DEFAULT_PORT,
     FRI_STATE_CMD,
@@ -88,7 +89,7 @@ def _resolve(host: str, port: int, what: str) -> tuple[socket.AddressFamily, Add
     return family, (str(sockaddr[0]), int(sockaddr[1]))
 
 
-class FriEndpoint:
+class FriEndpoint(EndpointContext):
     """Endpoint speaking FRI 1.x. host, port: where to bind [UDP] (port 0: any free port, see
     ``address``); peer: the only (host, port) answered (None: the first valid sender);
     cutoff_hz: velocity low-pass cutoff [Hz]; max_gap: longest gap bridged [periods];
@@ -165,13 +166,6 @@ class FriEndpoint:
         sock, self._sock = self._sock, None
         if sock is not None:
             sock.close()
-
-    def __enter__(self) -> FriEndpoint:
-        self.open()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     # --- MSR in ----------------------------------------------------------------------------
 

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from daemon.endpoints.base import EndpointContext
 from daemon.errors import EndpointError
 from protocol import keys, wire
 from protocol.messages import JointState, TorqueCommand
@@ -29,7 +30,7 @@ from protocol.messages import JointState, TorqueCommand
 log = logging.getLogger(__name__)
 
 
-class ZenohEndpoint:
+class ZenohEndpoint(EndpointContext):
     """Endpoint over a Zenoh session. locator: where the robot server listens (e.g.
     ``tcp/127.0.0.1:7447``); robot: the robot id in the keys."""
 
@@ -86,13 +87,6 @@ class ZenohEndpoint:
                 except zenoh.ZError:  # already gone with the session
                     pass
         session.close()
-
-    def __enter__(self) -> ZenohEndpoint:
-        self.open()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     # --- state in --------------------------------------------------------------------------
 

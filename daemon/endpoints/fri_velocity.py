@@ -1,6 +1,6 @@
 """Joint velocity from measured positions: backward difference, then a first-order low-pass.
 
-FRI 1.x reports positions only, so the daemon differentiates them::
+FRI 1.x reports positions only, so the FRI endpoint differentiates them::
 
     v_k  = (q_k - q_{k-1}) / dt                  # backward difference
     dq_k = dq_{k-1} + alpha (v_k - dq_{k-1})     # first-order low-pass
