@@ -6,6 +6,9 @@
   regressors and 1 kinetic-energy regressor);
 - lockstep_speed.inproc: simulated seconds per wall second of a whole in-process experiment;
 - telemetry_us_per_tick: cost of Telemetry.push per tick, off and saving a recording;
+- fri_codec: the FRI 1.x codec per call [us] (median of repeats): decode_msr_us, encode_cmd_us,
+  torque_cmd_encode_us (torque_cmd + encode_cmd: the daemon's answer) and encode_msr_us (the
+  simulated box);
 - gc_policy_step_us: the CA+eAVA step under the garbage-collector policies default, freeze
   (collect and freeze start-up objects: the loop's policy) and disable;
 - machine: cores, CPU model, Python and package versions.
@@ -124,6 +127,37 @@ def telemetry_cost() -> dict[str, Any]:
     return {"off": bench_push("off", n=2000), "save": bench_push("save", n=2000)}
 
 
+def fri_codec(n: int = 2000, repeats: int = 7) -> dict[str, float]:
+    """Per-call cost of the FRI codec [us]: the median over ``repeats`` runs of ``n`` calls."""
+    from protocol import fri
+
+    rng = np.random.default_rng(0)
+    msr = fri.FriMsr(send_seq=5, state=fri.FRI_STATE_CMD, quality=fri.FRI_QUALITY_PERFECT,
+                     timestamp=1.5, msr_jnt_pos=rng.normal(size=7), cmd_jnt_pos=rng.normal(size=7),
+                     jacobian=rng.normal(size=42), mass_matrix=rng.normal(size=49),
+                     gravity=rng.normal(size=7))  # fmt: skip
+    data = fri.encode_msr(msr)
+    decoded, tau = fri.decode_msr(data), rng.normal(size=7)
+    cmd = fri.torque_cmd(decoded, tau, 3)
+    calls = {
+        "decode_msr_us": lambda: fri.decode_msr(data),
+        "encode_cmd_us": lambda: fri.encode_cmd(cmd),
+        "torque_cmd_encode_us": lambda: fri.encode_cmd(fri.torque_cmd(decoded, tau, 3)),
+        "encode_msr_us": lambda: fri.encode_msr(msr),
+    }
+    clock = time.perf_counter_ns
+    out = {}
+    for key, call in calls.items():
+        runs = []
+        for _ in range(repeats):
+            t0 = clock()
+            for _ in range(n):
+                call()
+            runs.append((clock() - t0) * 1e-3 / n)
+        out[key] = float(np.median(runs))
+    return out
+
+
 def machine() -> dict[str, Any]:
     cpu = platform.processor()
     try:
@@ -168,6 +202,7 @@ def run(ticks: int, quick: bool = False) -> dict[str, Any]:
             res.update(transport_bench.run(res))
         except ImportError:
             pass
+    res["fri_codec"] = fri_codec(500 if quick else 2000)
     tel = telemetry_cost()
     res["telemetry"] = tel
     # the contract's figure: push cost per tick with Rerun on (saving); the off figure beside it
@@ -202,6 +237,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"realtime {k}: {json.dumps(v)}")
     for k, v in res.get("realtime_floor", {}).items():
         print(f"realtime floor (bare echo) {k}: {json.dumps(v)}")
+    print("fri codec: " + ", ".join(f"{k[:-3]} {v:.2f} us" for k, v in res["fri_codec"].items()))
     print(f"telemetry push: {res['telemetry_us_per_tick_off']:.2f} us (off), "
           f"{res['telemetry_us_per_tick']:.2f} us (save)")
     return 0

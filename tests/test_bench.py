@@ -18,6 +18,8 @@ def test_bench_json_has_the_contract_keys() -> None:
         assert d["step_floor_ratio"][c] > 0
     assert d["lockstep_speed"]["inproc"] > 0
     assert isinstance(d["telemetry_us_per_tick"], float)
+    assert set(d["fri_codec"]) >= {"decode_msr_us", "encode_cmd_us", "torque_cmd_encode_us"}
+    assert all(v > 0 for v in d["fri_codec"].values())
     assert d["machine"]["cores"] >= 1 and "python" in d["machine"]
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 import struct
 import warnings
 from typing import Any
@@ -12,6 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from experiments import fuzz
 from protocol import fri
 from protocol.fri import FriCmd, FriDecodeError, FriMsr
 
@@ -104,6 +106,23 @@ def test_reference_formats_have_the_datagram_sizes() -> None:
     assert fri.MSR_FORMAT == REF_MSR_FORMAT and fri.CMD_FORMAT == REF_CMD_FORMAT
 
 
+def expand(fmt: str) -> list[str]:
+    """A struct format as one code per value: "<2Hf" -> ["H", "H", "f"]."""
+    return [c for n, c in re.findall(r"(\d*)([a-zA-Z])", fmt) for _ in range(int(n or 1))]
+
+
+@pytest.mark.parametrize(
+    ("dtype", "fmt"), [(fri.MSR_DTYPE, REF_MSR_FORMAT), (fri.CMD_DTYPE, REF_CMD_FORMAT)]
+)
+def test_dtypes_are_the_reference_formats(dtype: np.dtype[Any], fmt: str) -> None:
+    code = {"<u2": "H", "<i2": "H", "<u4": "I", "<i4": "i", "<f4": "f"}  # quality: u16 as i2
+    got = []
+    for name in dtype.names or ():
+        sub = dtype[name]
+        got += [code[sub.base.str]] * (sub.itemsize // sub.base.itemsize)
+    assert got == expand(fmt) and dtype.itemsize == struct.calcsize(fmt)
+
+
 def test_encoded_sizes_and_header() -> None:
     msr, cmd = fri.encode_msr(full_msr()), fri.encode_cmd(full_cmd())
     assert len(msr) == 916 and len(cmd) == 376
@@ -167,24 +186,21 @@ CMD_OFFSETS = [
 ]
 
 
-@pytest.mark.parametrize(("wire_name", "name", "offset", "count", "code"), MSR_OFFSETS)
-def test_msr_field_sits_at_its_offset(
-    wire_name: str, name: str, offset: int, count: int, code: str
+@pytest.mark.parametrize(
+    ("msg", "wire_name", "name", "offset", "count", "code"),
+    [("msr", *row) for row in MSR_OFFSETS] + [("cmd", *row) for row in CMD_OFFSETS],
+)
+def test_field_sits_at_its_offset(
+    msg: str, wire_name: str, name: str, offset: int, count: int, code: str
 ) -> None:
-    msr = full_msr()
-    got = struct.unpack_from(f"<{count}{code}", fri.encode_msr(msr), offset)
-    np.testing.assert_array_equal(np.array(got), np.atleast_1d(getattr(msr, name)), wire_name)
-    assert fri.MSR_OFFSETS[name] == offset
-
-
-@pytest.mark.parametrize(("wire_name", "name", "offset", "count", "code"), CMD_OFFSETS)
-def test_cmd_field_sits_at_its_offset(
-    wire_name: str, name: str, offset: int, count: int, code: str
-) -> None:
-    cmd = full_cmd()
-    got = struct.unpack_from(f"<{count}{code}", fri.encode_cmd(cmd), offset)
-    np.testing.assert_array_equal(np.array(got), np.atleast_1d(getattr(cmd, name)), wire_name)
-    assert fri.CMD_OFFSETS[name] == offset
+    m, encode, dtype = (
+        (full_msr(), fri.encode_msr, fri.MSR_DTYPE)
+        if msg == "msr"
+        else (full_cmd(), fri.encode_cmd, fri.CMD_DTYPE)
+    )
+    got = struct.unpack_from(f"<{count}{code}", encode(m), offset)  # type: ignore[arg-type]
+    np.testing.assert_array_equal(np.array(got), np.atleast_1d(getattr(m, name)), wire_name)
+    assert dtype.fields[name][1] == offset  # type: ignore[index]
 
 
 def test_datagrams_end_where_the_last_field_ends() -> None:
@@ -211,55 +227,25 @@ def test_full_cmd_round_trip() -> None:
 
 
 f32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
-u16 = st.integers(0, 0xFFFF)
 
 
-def f32_arrays(n: int) -> st.SearchStrategy[np.ndarray]:
-    return st.lists(f32, min_size=n, max_size=n).map(np.array)
+def messages(cls: type[FriMsr] | type[FriCmd]) -> st.SearchStrategy[Any]:
+    """Messages with every field drawn over its wire type (state and quality over their values)."""
+    dtype = fri.MSR_DTYPE if cls is FriMsr else fri.CMD_DTYPE
+    special = {"state": st.sampled_from([0, 1, 2]), "quality": st.integers(-1, 3)}
+    kw: dict[str, st.SearchStrategy[Any]] = {}
+    for f in dataclasses.fields(cls):
+        sub = dtype[f.name]
+        info = None if sub.base.kind == "f" else np.iinfo(sub.base)
+        one: st.SearchStrategy[Any] = st.integers(info.min, info.max) if info else f32
+        one = special.get(f.name, one)
+        if sub.shape:
+            one = st.lists(one, min_size=sub.shape[0], max_size=sub.shape[0]).map(np.array)
+        kw[f.name] = one
+    return st.builds(cls, **kw)
 
 
-krl_ints = st.lists(st.integers(-(1 << 31), (1 << 31) - 1), min_size=16, max_size=16).map(np.array)
-
-msrs = st.builds(
-    FriMsr,
-    send_seq=u16,
-    refl_seq=u16,
-    real_data=f32_arrays(16),
-    int_data=krl_ints,
-    bool_data=u16,
-    timestamp=f32,
-    state=st.sampled_from([0, 1, 2]),
-    quality=st.integers(-1, 3),
-    latency=f32,
-    miss_counter=st.integers(0, 0xFFFFFFFF),
-    power=u16,
-    control=u16,
-    msr_jnt_pos=f32_arrays(7),
-    cmd_jnt_pos=f32_arrays(7),
-    cmd_jnt_pos_fri_offset=f32_arrays(7),
-    msr_jnt_trq=f32_arrays(7),
-    est_ext_jnt_trq=f32_arrays(7),
-    jacobian=f32_arrays(42),
-    mass_matrix=f32_arrays(49),
-    gravity=f32_arrays(7),
-)
-cmds = st.builds(
-    FriCmd,
-    send_seq=u16,
-    refl_seq=u16,
-    real_data=f32_arrays(16),
-    int_data=krl_ints,
-    bool_data=u16,
-    cmd_flags=st.integers(0, 0xFFFFFFFF),
-    jnt_pos=f32_arrays(7),
-    cart_pos=f32_arrays(12),
-    add_jnt_trq=f32_arrays(7),
-    add_tcp_ft=f32_arrays(6),
-    jnt_stiffness=f32_arrays(7),
-    jnt_damping=f32_arrays(7),
-    cart_stiffness=f32_arrays(6),
-    cart_damping=f32_arrays(6),
-)
+msrs, cmds = messages(FriMsr), messages(FriCmd)
 
 
 @SETTINGS
@@ -363,20 +349,7 @@ def test_bytearray_and_memoryview_decode() -> None:
     assert_same(fri.decode_cmd(memoryview(data)), full_cmd())
 
 
-def only_fri_decode_error(data: bytes) -> None:
-    for decode in (fri.decode_msr, fri.decode_cmd):
-        try:
-            decode(data)
-        except FriDecodeError:
-            pass
-
-
-@SETTINGS
-@given(st.binary(max_size=1000))
-def test_random_bytes_raise_only_fri_decode_error(data: bytes) -> None:
-    only_fri_decode_error(data)
-
-
+# (random bytes without a valid header: tests/test_fuzz.py)
 @SETTINGS
 @given(st.sampled_from([(916, 0x2006), (376, 0x1005)]), st.data())
 def test_random_bodies_with_valid_headers_raise_only_fri_decode_error(
@@ -384,7 +357,7 @@ def test_random_bodies_with_valid_headers_raise_only_fri_decode_error(
 ) -> None:
     size, did = kind
     body = data.draw(st.binary(min_size=size - 8, max_size=size - 8))
-    only_fri_decode_error(struct.pack("<4H", 1, 2, size, did) + body)
+    fuzz.fuzz_one_fri(struct.pack("<4H", 1, 2, size, did) + body)  # raises anything else
 
 
 # --- construction and encoding checks ----------------------------------------------------------
@@ -680,6 +653,16 @@ def test_mirror_cmd_checks_send_seq_as_torque_cmd_does() -> None:
         fri.mirror_cmd(full_msr(), 65536)
     with pytest.raises(ValueError, match=r"^torque_cmd\.send_seq: expected int, got bool$"):
         fri.mirror_cmd(full_msr(), True)
+
+
+def test_encode_of_a_hand_built_message_names_an_int_its_field_cannot_hold() -> None:
+    cmd, msr = full_cmd(), full_msr()
+    cmd.__dict__["send_seq"] = 65536  # as a builder bypassing the constructor's checks
+    msr.__dict__["int_data"] = np.full(16, 1 << 31)
+    with pytest.raises(ValueError, match=r"^FriCmd\.send_seq: value outside \[0, 65535\]$"):
+        fri.encode_cmd(cmd)
+    with pytest.raises(ValueError, match=r"^FriMsr\.int_data: value outside \[-2147483648, "):
+        fri.encode_msr(msr)
 
 
 def test_encode_of_a_hand_built_message_with_a_list_for_an_array_raises_as_before() -> None:
