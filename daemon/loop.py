@@ -1,61 +1,40 @@
-"""The control loop: read -> gate -> step -> guard -> write, once per robot state.
+"""The control loop: read -> check -> gate -> step -> guard -> write, once per robot state.
 
 The robot side is the clock master (the KUKA box sends first; the simulator likewise): the loop
-answers each state as soon as it arrives. A state that does not arrive within the watchdog period
-is a counted fault; after ``watchdog_limit`` consecutive faults the loop ends with
-``WatchdogTimeout``. While the robot is not commanding (MON, OFF) the loop sends HOLD commands and
-keeps the controller reset, so that entering CMD starts from a clean state without a torque jump.
-A controller torque above the robot's limits either stops the session (``on_limit="stop"``: a
-HOLD command, as the KUKA box does on a limit) or is clamped by the safety chain (``"clamp"``).
-A non-finite controller torque is no limit: it cannot be clamped. With "stop" it stops the
-session at once; with "clamp" the chain's fallback (gravity kept, damped) answers it, and
-``gate.max_in_row`` of them in a row stop the session (the controller's state is broken: NaN
-stays in its filters and its estimate), naming the joint.
+answers each state as soon as it arrives; ``watchdog_limit`` states missing in a row end it
+(``WatchdogTimeout``). One tick (``tick``), in stages:
 
-Time is the robot's cycle count, never its timestamps. Each state's elapsed time is
-dt = (sequence delta since the last state the controller saw) x the robot's period
-(``JointState.period_ns``: FRI's desiredMsrSampleTime, the Zenoh server's or the plant's cycle);
-the controller's time is (sequence count since CMD began) x period, so the trajectory starts
-when commanding starts and a lost cycle advances it by one period. A gap of lost cycles is
-integrated once, in one tick of that dt; above ``FILTER_RESTART_CYCLES`` the controller's W/y
-filters restart (its momentum balance would span torques nobody knows). The period is part of
-the plausibility gate: outside 1..100 ms (FRI's range) commanding does not begin, and while
-commanding a state with another period than the session's is rejected (a box cannot change its
-cycle in CMD: it is a corrupt datagram); ``gate.max_in_row`` in a row stop the session, naming
-the period.
+1. ``_admit``: the sequence counter and timestamps (``daemon.sequence``); stale states, a clock
+   going backward and a corrupt counter get a HOLD.
+2. Not commanding (MON, OFF; in shadow mode only OFF) or stopped: a HOLD, the controller reset
+   for a clean entry.
+3. ``_gate``: the plausibility gate (``daemon.gate``), the robot's period included (1..100 ms to
+   begin, then the session's own): a state that fails never reaches the controller, gets a HOLD,
+   ``gate.max_in_row`` in a row stop the session naming joint, field and value.
+4. ``_enter_or_advance``: entering CMD, the ``on_enter`` hook (``daemon.entry.CmdEntry``: the
+   episode's trajectory, the start guard, which may refuse) and a clean controller; commanding
+   on, time advances. Time is the robot's cycle count: dt = (sequence delta) x period, the
+   controller's time (cycles since CMD) x period; a gap is integrated once, more than
+   ``FILTER_RESTART_CYCLES`` lost cycles restart the W/y filters, more than
+   ``MAX_BRIDGED_CYCLES`` re-enter cleanly.
+5. The controller's step; ``_check_limits`` on its raw torque: above the limits, ``on_limit``
+   "stop" stops (a HOLD, as the KUKA box does) and "clamp" leaves it to the chain; a non-finite
+   torque is no limit (it cannot be clamped): "stop" stops, "clamp" answers with the chain's
+   fallback and ``gate.max_in_row`` in a row stop.
+6. ``_command``: the safety chain in the robot's torque frame (on tau - g_robot, g_robot what the
+   robot side adds, ``endpoint.robot_gravity()``, or the nominal gravity for the simulator
+   front-ends, which add none), then the TORQUE command.
 
-Timestamps are checked for monotonicity only: a state whose ``t_ns`` is not after the last one
-(its sequence number ahead) is rejected like a stale state (HOLD, counted in ``clock_backward``);
-a forward leap larger than ``max_step_s`` per sequence step is counted (``clock_jumps``) and
-changes nothing else. After a watchdog fault the last sequence number and time are forgotten: a
-restarted robot (sequence and time from 0) is served from a clean state.
-
-Before the controller, each CMD state passes the plausibility gate (``daemon.gate``): a state that
-fails never reaches the controller, is counted per reason (``summary.gate``) and answered with a
-HOLD; ``gate.max_in_row`` failures in a row stop the session with the gate's reason (joint,
-field, value).
-
-At each entry into CMD the optional ``on_enter(controller, q)`` hook (``daemon.entry.CmdEntry``)
-sets the episode's trajectory and may refuse (the start guard): the session stops with its
-reason, holding.
-
-Shadow mode (``shadow=True``): the whole controller runs on every state, in MON and in CMD, with
-the gate, the safety chain, the trace and telemetry, exactly as it would command (the torque it
-would have sent feeds its prediction error as if applied, so it computes what a normal run
-computes on the same states); every answer is a HOLD. A limit it would have hit is counted
-(``shadow_violations``, the first one in ``shadow_first_violation``) and does not stop it.
-
-The safety chain works in the robot's torque frame: on tau - g_robot, g_robot the gravity the
-robot side adds (``endpoint.robot_gravity()``: over FRI the MSR's gravity vector) or, for the
-simulator front-ends, which add none, the daemon's nominal-model gravity. Its fallbacks keep the
-gravity support and damp.
+Shadow mode (``shadow=True``): the whole controller runs on every state, in MON and in CMD,
+exactly as it would command (its would-be torque feeds its prediction error as if applied), and
+every answer is a HOLD; a limit it would have hit is counted and does not stop it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -67,7 +46,9 @@ from daemon.endpoints import Endpoint
 from daemon.errors import LifecycleError, LoopError, WatchdogTimeout
 from daemon.gate import PlausibilityGate
 from daemon.lifecycle import FlightRecorder, Lifecycle
+from daemon.loop_summary import LoopSummary
 from daemon.safety import SafetyChain
+from daemon.sequence import SequenceCheck
 from daemon.timing import TickStats
 from daemon.trace import TraceRecorder
 from protocol.messages import CommandMode, JointState, SessionState, TorqueCommand
@@ -80,35 +61,6 @@ FILTER_RESTART_CYCLES = 5  # a gap of more lost cycles restarts the W/y filters
 MAX_BRIDGED_CYCLES = 100  # a gap of more re-enters CMD from a clean controller state
 
 
-@dataclass
-class LoopSummary:
-    """How a loop run ended, and its per-tick statistics."""
-
-    ticks: int = 0
-    commanded: int = 0
-    commanded_ns: int = 0  # robot time commanded [ns]: sum of the commanded ticks' spans
-    held: int = 0
-    watchdog_faults: int = 0
-    stale: int = 0
-    clock_backward: int = 0
-    clock_jumps: int = 0
-    gate: dict[str, int] = field(default_factory=dict)
-    filter_restarts: int = 0
-    reentries: int = 0  # clean restarts of the controller after a gap of > MAX_BRIDGED_CYCLES
-    shadow: bool = False
-    shadowed: int = 0  # shadow mode: ticks the controller ran (and would have commanded)
-    shadow_violations: int = 0  # shadow mode: ticks that would have hit a torque limit
-    shadow_first_violation: str = ""
-    period_ns: int = 0
-    limit_exceeded: bool = False
-    stopped: bool = False
-    reason: str = ""
-    safety: dict[str, int] = field(default_factory=dict)
-    endpoint: dict[str, int] = field(default_factory=dict)
-    timing: dict[str, Any] = field(default_factory=dict)
-    telemetry_dropped: int = 0
-
-
 class ControlLoop:
     """Owns the loop. endpoint: the robot; controller: an AdaptiveController; safety: the chain
     (default: ``SafetyChain(limits())``); watchdog_s: state timeout [s]; trace: optional
@@ -119,23 +71,13 @@ class ControlLoop:
     ``NominalModel`` of the robot description)."""
 
     def __init__(
-        self,
-        endpoint: Endpoint,
-        controller: AdaptiveController,
-        safety: SafetyChain | None = None,
-        *,
-        watchdog_s: float = 0.05,
-        watchdog_limit: int = 100,
-        trace: TraceRecorder | None = None,
-        telemetry: Any = None,
-        on_limit: str = "stop",
-        flight_records: int = 200,
-        max_step_s: float = 0.2,
-        clock: Callable[[], int] = time.perf_counter_ns,
-        gate: PlausibilityGate | None = None,
+        self, endpoint: Endpoint, controller: AdaptiveController,
+        safety: SafetyChain | None = None, *, watchdog_s: float = 0.05,
+        watchdog_limit: int = 100, trace: TraceRecorder | None = None, telemetry: Any = None,
+        on_limit: str = "stop", flight_records: int = 200, max_step_s: float = 0.2,
+        clock: Callable[[], int] = time.perf_counter_ns, gate: PlausibilityGate | None = None,
         gravity_model: NominalModel | None = None,
-        on_enter: Callable[[Any, np.ndarray], str | None] | None = None,
-        shadow: bool = False,
+        on_enter: Callable[[Any, np.ndarray], str | None] | None = None, shadow: bool = False,
     ) -> None:
         if on_limit not in ON_LIMIT:
             raise ValueError(f"on_limit: must be one of {ON_LIMIT}, got {on_limit!r}")
@@ -149,7 +91,6 @@ class ControlLoop:
         self.on_limit = on_limit
         self.flight = FlightRecorder(flight_records)
         self.error: LoopError | None = None  # set by the caller when run() ended on one
-        self._max_step_ns = round(max_step_s * 1e9)
         self.gate = gate if gate is not None else PlausibilityGate(limits())
         self.on_enter = on_enter
         self.shadow = shadow
@@ -157,13 +98,13 @@ class ControlLoop:
         # an endpoint that does not say (a test double) adds no gravity
         self._endpoint_gravity: Callable[[], np.ndarray | None] = getattr(
             endpoint, "robot_gravity", lambda: None)
-        self._last_t_ns: int | None = None
         self.clock = clock
         self.stats = TickStats()
         self.summary = LoopSummary(shadow=shadow)
+        self.sequence = SequenceCheck(self.summary, self.gate, round(max_step_s * 1e9),
+                                      MAX_BRIDGED_CYCLES)
         self._tau_max = np.asarray(limits().tau_max)
         self._seq = 0
-        self._last_state_seq: int | None = None
         self.lifecycle = Lifecycle()  # unconfigured -> inactive (states read, zero torque)
         self.lifecycle.configure()
         self._n = 0  # robot cycles since CMD began (the controller's clock)
@@ -204,14 +145,6 @@ class ControlLoop:
         self._seq += 1
         return cmd
 
-    def _is_stale(self, state: JointState) -> bool:
-        """A state whose 16-bit sequence is not ahead of the last one (duplicate, reordered)."""
-        last = self._last_state_seq
-        if last is None:
-            return False
-        ahead = (state.seq - last) & 0xFFFF
-        return ahead == 0 or ahead > 0x8000
-
     def _nominal_gravity(self, q: np.ndarray) -> np.ndarray:
         """The nominal model's gravity [Nm]: g_robot of an endpoint that adds none."""
         if self._gravity_model is None:
@@ -237,29 +170,18 @@ class ControlLoop:
         return cmd
 
     def _admit(self, state: JointState) -> TorqueCommand | None:
-        """The clock and sequence checks; a HOLD for a state that fails them, else None (and
-        the state's sequence and time become the last ones)."""
+        """The clock and sequence checks (``daemon.sequence``); a HOLD for a state that fails
+        them, else None."""
         s = self.summary
-        if self._is_stale(state):
-            s.stale += 1
-            self._held_while_active = self._active
-            return self._hold(state)
-        last_t = self._last_t_ns
-        if last_t is not None and state.t_ns <= last_t:  # robot clock went backward
-            s.clock_backward += 1
-            self._held_while_active = self._active
-            return self._hold(state)
-        steps = 1 if self._last_state_seq is None else (state.seq - self._last_state_seq) & 0xFFFF
-        if last_t is not None and self.gate.check_sequence(
-                steps, state.t_ns - last_t, state.period_ns, MAX_BRIDGED_CYCLES) is not None:
-            s.gate = dict(self.gate.counts)  # a corrupt counter: not taken as the last seq
+        failed = self.sequence.admit(state)
+        if failed == "sequence":  # a corrupt counter, rejected by the gate
+            s.gate = dict(self.gate.counts)
             if self.gate.exhausted:
                 return self._stop(state, self._gate_reason())
             return self._held(state)
-        self._last_state_seq = state.seq
-        self._last_t_ns = state.t_ns
-        if last_t is not None and state.t_ns - last_t > self._max_step_ns * steps:
-            s.clock_jumps += 1  # a forward leap: counted; time is the cycle count regardless
+        if failed is not None:  # stale, or the clock went backward
+            self._held_while_active = self._active
+            return self._hold(state)
         if not s.period_ns or not self._active:
             s.period_ns = state.period_ns  # the session's period: fixed while commanding
         return None
@@ -447,8 +369,7 @@ class ControlLoop:
                     faults_in_row += 1
                     self._active = False  # no fresh state: re-enter CMD from a clean state
                     self.gate.reset_run()
-                    self._last_state_seq = None  # and serve a restarted robot (seq, t from 0)
-                    self._last_t_ns = None
+                    self.sequence.forget()  # and serve a restarted robot (seq, t from 0)
                     if faults_in_row >= self.watchdog_limit:
                         raise WatchdogTimeout(
                             f"no state for {faults_in_row * self.watchdog_s:.3f} s",
@@ -467,12 +388,7 @@ class ControlLoop:
             self.lifecycle.error()  # any state -> finalized
             raise
         finally:
-            s.safety = {
-                "nonfinite": self.safety.counters.nonfinite,
-                "clamped": self.safety.counters.clamped,
-                "rate_limited": self.safety.counters.rate_limited,
-                "envelope": self.safety.counters.envelope,
-            }
+            s.safety = dataclasses.asdict(self.safety.counters)
             s.endpoint = dict(self.endpoint.stats)
             s.gate = dict(self.gate.counts)
             s.timing = self.stats.summary()

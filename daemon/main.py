@@ -28,7 +28,6 @@ import math
 import signal
 import sys
 import threading
-import time
 from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
@@ -36,12 +35,12 @@ from typing import Any
 
 import numpy as np
 
-from daemon.endpoints import Endpoint, open_endpoint
+from daemon.endpoints import open_endpoint
 from daemon.errors import ConfigError, EndpointError, LoopError
 from daemon.estimate import prior, save_estimate
 from daemon.plan import Plan, make_plan
 from daemon.plan import add_arguments as add_arguments  # the `eava daemon` options, for the CLI
-from protocol.messages import CommandMode, JointState, SessionState, TorqueCommand
+from daemon.session import Session, final_hold, wait_first_state
 from protocol.robot import N_JOINTS
 
 log = logging.getLogger("daemon")
@@ -50,58 +49,6 @@ EXIT_OK, EXIT_LINK, EXIT_CONFIG = 0, 1, 2
 
 
 # --- the session -------------------------------------------------------------------------------
-
-
-class _Session:
-    """The endpoint as the loop sees it: replays the first state (read during start-up) and
-    notes whether the robot left CMD after commanding."""
-
-    def __init__(self, endpoint: Endpoint) -> None:
-        self.endpoint = endpoint
-        self.pending: JointState | None = None
-        self.seen_cmd = False
-        self.left_cmd: SessionState | None = None
-
-    def open(self) -> None:
-        self.endpoint.open()
-
-    def close(self) -> None:
-        self.endpoint.close()
-
-    def read(self, timeout_s: float) -> JointState | None:
-        state, self.pending = self.pending, None
-        if state is None:
-            state = self.endpoint.read(timeout_s)
-        if state is not None:
-            if state.state == SessionState.CMD:
-                self.seen_cmd = True
-                self.left_cmd = None
-            elif self.seen_cmd:
-                self.left_cmd = state.state
-        return state
-
-    def write(self, command: TorqueCommand) -> None:
-        self.endpoint.write(command)
-
-    @property
-    def stats(self) -> dict[str, int]:
-        return self.endpoint.stats
-
-    def robot_gravity(self) -> np.ndarray | None:
-        return self.endpoint.robot_gravity()
-
-
-def _wait_first_state(endpoint: Endpoint, timeout_s: float,
-                      stop: threading.Event) -> JointState | None:
-    deadline = time.monotonic() + timeout_s
-    while not stop.is_set():
-        remaining = deadline - time.monotonic()
-        if remaining <= 0:
-            return None
-        state = endpoint.read(min(0.1, remaining))
-        if state is not None:
-            return state
-    return None
 
 
 def _install_signals(stop: threading.Event, caught: list[str]) -> Callable[[], None]:
@@ -184,7 +131,7 @@ def _controller(args: argparse.Namespace, plan: Plan) -> Any:
     return controller
 
 
-def _make_loop(args: argparse.Namespace, plan: Plan, session: _Session, controller: Any,
+def _make_loop(args: argparse.Namespace, plan: Plan, session: Session, controller: Any,
                trace: Any, telemetry: Any) -> Any:
     """The ControlLoop of the session, configured from the arguments."""
     from daemon.control.model import NominalModel
@@ -203,7 +150,7 @@ def _make_loop(args: argparse.Namespace, plan: Plan, session: _Session, controll
 
 
 def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: list[str]) -> int:
-    from daemon.loop import LoopSummary
+    from daemon.loop_summary import LoopSummary
     from daemon.timing import RealtimePolicy
     from daemon.trace import TraceRecorder
 
@@ -224,12 +171,12 @@ def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: li
     except EndpointError as e:
         print(f"eava daemon: {e}", file=sys.stderr)
         return EXIT_LINK
-    session = _Session(endpoint)
+    session = Session(endpoint)
     telemetry: Any = None
     loop: Any = None
     link_ok = True
     try:
-        first = _wait_first_state(endpoint, args.startup_timeout, stop)
+        first = wait_first_state(endpoint, args.startup_timeout, stop)
         if first is None:
             if stop.is_set():
                 reason = f"signal {caught[0] if caught else ''} before the first state".strip()
@@ -256,7 +203,7 @@ def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: li
                     summary["flight_record"] = _dump_flight(args, loop)
     finally:
         if loop is not None and link_ok:
-            _final_hold(session, loop, args.watchdog)
+            final_hold(session, loop, args.watchdog)
         endpoint.close()
         if telemetry is not None:
             telemetry.close()
@@ -305,7 +252,7 @@ def _write_outputs(args: argparse.Namespace, plan: Plan, trace: Any,
     print(text, flush=True)
 
 
-def _serve(args: argparse.Namespace, plan: Plan, loop: Any, session: _Session,
+def _serve(args: argparse.Namespace, plan: Plan, loop: Any, session: Session,
            stop: threading.Event, caught: list[str]) -> tuple[str, int, bool]:
     """Run the loop; (reason, exit code, whether the link still works)."""
     s = loop.summary
@@ -389,17 +336,6 @@ def _dump_flight(args: argparse.Namespace, loop: Any) -> str | None:
     rec.dump(path)
     log.warning("flight record (%d records) written to %s", len(records), path)
     return str(path)
-
-
-def _final_hold(session: _Session, loop: Any, timeout_s: float) -> None:
-    """Answer one more state with HOLD (clean stop); nothing if none comes within timeout_s."""
-    try:
-        state = session.read(timeout_s)
-        if state is not None:
-            session.write(TorqueCommand(seq=loop.summary.ticks, state_seq=state.seq,
-                                        tau=np.zeros(N_JOINTS), mode=CommandMode.HOLD))
-    except EndpointError as e:
-        log.warning("final HOLD not sent: %s", e)
 
 
 def _cli(argv: list[str] | None = None) -> int:

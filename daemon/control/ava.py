@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from daemon.control.per_dt import checked_dt, per_dt
+
 
 @dataclass(frozen=True)
 class GlobalAction:
@@ -100,18 +102,14 @@ class Blending:
     def set_dt(self, dt: float) -> None:
         """The step [s] of ``reference``/``advance`` from now on, and its constants (computed
         once per distinct dt; the same dt again costs one comparison)."""
-        dt = float(dt)
-        if not dt > 0:
-            raise ValueError(f"Blending: dt must be > 0, got {dt}")
-        self.dt = dt
-        cached = self._dt_cache.get(dt)
-        if cached is None:
-            beta = math.exp(-dt / self.T_psi)  # (18) over one step, psi held
-            cached = (beta, 1.0 - beta, dt * self.K_sl, dt * self.K_sh)
-            if len(self._dt_cache) < 16:
-                self._dt_cache[dt] = cached
-        self.beta, self._one_minus_beta, self._dt_ksl, self._dt_ksh = cached
+        self.dt = dt = checked_dt("Blending", dt)
+        self.beta, self._one_minus_beta, self._dt_ksl, self._dt_ksh = per_dt(
+            self._dt_cache, dt, self._constants)
         self._sigma_next = None  # taken for another step
+
+    def _constants(self, dt: float) -> tuple[float, float, np.ndarray, np.ndarray]:
+        beta = math.exp(-dt / self.T_psi)  # (18) over one step, psi held
+        return beta, 1.0 - beta, dt * self.K_sl, dt * self.K_sh
 
     def reset(self) -> None:
         """Back to sigma(0) = sigma0, psi*(0) = 0 (fresh arrays: earlier ones may be held)."""

@@ -22,6 +22,7 @@ import math
 
 import numpy as np
 
+from daemon.control.per_dt import checked_dt, per_dt
 from daemon.control.pseudo_inertia import _LMAP, _PHI_INV, pseudo_inertia
 
 _EPS = 1e-17  # truncation error target of the series
@@ -125,16 +126,8 @@ class NaturalAdaptation:
     def set_dt(self, dt: float) -> None:
         """The step [s] from now on (the map l -> -gamma dt / 2 L recomputed once per distinct
         dt; the same dt again costs one comparison)."""
-        dt = float(dt)
-        if not dt > 0:
-            raise ValueError(f"NaturalAdaptation: dt must be > 0, got {dt}")
-        self.dt = dt
-        lmap = self._dt_cache.get(dt)
-        if lmap is None:
-            lmap = _LMAP * (-0.5 * self.gamma * dt)
-            if len(self._dt_cache) < 16:
-                self._dt_cache[dt] = lmap
-        self._lmap = lmap
+        self.dt = dt = checked_dt("NaturalAdaptation", dt)
+        self._lmap = per_dt(self._dt_cache, dt, lambda dt: _LMAP * (-0.5 * self.gamma * dt))
 
     @property
     def active(self) -> bool:

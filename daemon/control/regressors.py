@@ -22,6 +22,7 @@ import numpy as np
 import pinocchio as pin
 
 from daemon.control.model import N_PARAMS, NominalModel
+from daemon.control.per_dt import checked_dt, per_dt
 from protocol.robot import N_JOINTS
 
 _ZERO = np.zeros(N_JOINTS)
@@ -29,7 +30,6 @@ _ZERO.setflags(write=False)
 # 0-d array operands: numpy takes them faster than Python floats
 _INV_SQRT8 = np.array(1.0 / math.sqrt(8.0))
 _HALF = np.array(0.5)
-_DT_CACHE = 16  # distinct tick spans whose constants are kept
 
 
 class Regressors:
@@ -141,17 +141,16 @@ class FilteredRegressor:
         """The per-dt constants: filter coefficients and the node map of the two-node form
         (kept per distinct dt: a robot's ticks span one or a few periods, so a dt comes back)."""
         self.dt = dt
-        cached = self._dt_cache.get(dt)
-        if cached is None:
-            alpha = math.exp(-dt / self.T)
-            h = self.substep
-            one_step = abs(dt - h) <= 1e-9 * dt  # Euler form, exact for one step
-            nodes = _node_map(dt, h) if dt > h and not one_step else None
-            # 0-d array operands: numpy takes them faster than Python floats
-            cached = (alpha, np.array(alpha), np.array(1.0 - alpha), np.array(dt), one_step, nodes)
-            if len(self._dt_cache) < _DT_CACHE:
-                self._dt_cache[dt] = cached
-        self.alpha, self._alpha, self._beta, self._dt, self._one_step, self._nodes = cached
+        (self.alpha, self._alpha, self._beta, self._dt, self._one_step,
+         self._nodes) = per_dt(self._dt_cache, dt, self._constants)
+
+    def _constants(self, dt: float) -> tuple:
+        alpha = math.exp(-dt / self.T)
+        h = self.substep
+        one_step = abs(dt - h) <= 1e-9 * dt  # Euler form, exact for one step
+        nodes = _node_map(dt, h) if dt > h and not one_step else None
+        # 0-d array operands: numpy takes them faster than Python floats
+        return alpha, np.array(alpha), np.array(1.0 - alpha), np.array(dt), one_step, nodes
 
     def skip_sample(self) -> None:
         """Keep W and y, but take no sample over the span to the next update (the torque over it
@@ -173,9 +172,7 @@ class FilteredRegressor:
 
         W is updated in place; y is replaced by a fresh array (earlier ones may be held)."""
         if dt is not None and dt != self.dt:
-            if not dt > 0:
-                raise ValueError(f"FilteredRegressor: dt must be > 0, got {dt}")
-            self._set_dt(float(dt))
+            self._set_dt(checked_dt("FilteredRegressor", dt))
         q_prev = self._q_prev
         if q_prev is not None:
             reg, m, d = pin.computeJointTorqueRegressor, self._reg._model, self._reg._data
