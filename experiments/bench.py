@@ -129,7 +129,7 @@ def telemetry_cost() -> dict[str, Any]:
 
 def fri_codec(n: int = 2000, repeats: int = 7) -> dict[str, float]:
     """Per-call cost of the FRI codec [us]: the median over ``repeats`` runs of ``n`` calls."""
-    from protocol import fri
+    from protocol import fri, fri_commands
 
     rng = np.random.default_rng(0)
     msr = fri.FriMsr(send_seq=5, state=fri.FRI_STATE_CMD, quality=fri.FRI_QUALITY_PERFECT,
@@ -138,11 +138,11 @@ def fri_codec(n: int = 2000, repeats: int = 7) -> dict[str, float]:
                      gravity=rng.normal(size=7))  # fmt: skip
     data = fri.encode_msr(msr)
     decoded, tau = fri.decode_msr(data), rng.normal(size=7)
-    cmd = fri.torque_cmd(decoded, tau, 3)
+    cmd = fri_commands.torque_cmd(decoded, tau, 3)
     calls = {
         "decode_msr_us": lambda: fri.decode_msr(data),
         "encode_cmd_us": lambda: fri.encode_cmd(cmd),
-        "torque_cmd_encode_us": lambda: fri.encode_cmd(fri.torque_cmd(decoded, tau, 3)),
+        "torque_cmd_encode_us": lambda: fri.encode_cmd(fri_commands.torque_cmd(decoded, tau, 3)),
         "encode_msr_us": lambda: fri.encode_msr(msr),
     }
     clock = time.perf_counter_ns

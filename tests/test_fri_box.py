@@ -246,7 +246,7 @@ def test_jntpos_not_mirroring_is_an_interpolation_error_back_to_mon(
 def test_box_keeps_commanding_at_bad_quality_and_falls_back_at_unacceptable() -> None:
     """Commanding is allowed from BAD up (fri1-protocol.md): a link rated BAD keeps the box in
     CMD; UNACCEPTABLE makes it fall back to MON and hold."""
-    from protocol import fri
+    from protocol import fri, fri_commands
     from protocol.messages import Quality, SessionState
     from sim_server.fri_front import FriFrontend
     from sim_server.plant import Plant
@@ -261,7 +261,7 @@ def test_box_keeps_commanding_at_bad_quality_and_falls_back_at_unacceptable() ->
         box = FriFrontend(plant, link, remote=("127.0.0.1", 9))
         box.prepare(0)
         msr = fri.decode_msr(box._datagram)
-        cmd = fri.torque_cmd(msr, np.zeros(7), 0)
+        cmd = fri_commands.torque_cmd(msr, np.zeros(7), 0)
         box.state, box._flags, box._cmd = SessionState.CMD, cmd.cmd_flags, cmd
         return box, link.quality
 
@@ -341,12 +341,12 @@ def _hold_answer() -> Any:
     addJntTrq 0 (torque flags); the mirror in MON."""
     from dataclasses import replace
 
-    from protocol import fri
+    from protocol import fri, fri_commands
 
     hold: list[np.ndarray] = []
 
     def answer(msr: Any, seq: int) -> Any:
-        cmd = fri.mirror_cmd(msr, seq)
+        cmd = fri_commands.mirror_cmd(msr, seq)
         if msr.state != fri.FRI_STATE_CMD:
             return cmd
         if not hold:
@@ -389,11 +389,11 @@ def test_hold_impedance_keeps_the_exp1_payload_within_005_rad_for_2_s() -> None:
 
 def test_zero_gains_and_zero_torque_let_the_payload_sag() -> None:
     """k = d = 0, addJntTrq = 0 is "float": the box compensates only its own gravity model."""
-    from protocol import fri
+    from protocol import fri_commands
 
     cfg, plant_cls = _exp1_plant()
     plant = plant_cls(cfg, q0=EXP1_Q0)
-    summary = _serve(plant, fri.mirror_cmd, seconds=0.3)
+    summary = _serve(plant, fri_commands.mirror_cmd, seconds=0.3)
     assert summary["state"] == "CMD" and summary["error"] == 0
     assert abs(plant.q[1] - EXP1_Q0[1]) > 0.05  # A2 drops under the unmodelled 1.37 kg
 
@@ -401,14 +401,14 @@ def test_zero_gains_and_zero_torque_let_the_payload_sag() -> None:
 def test_zero_gains_apply_box_gravity_plus_addjnttrq_at_every_physics_step() -> None:
     """At a 5 ms cycle the torque is g_box(q) + addJntTrq at each 1 ms step's own pose (not the
     cycle's first), and msrJntTrq reports the last step's."""
-    from protocol import fri
+    from protocol import fri_commands
 
     add = np.array([0.5, -1.0, 0.2, 0.8, 0.0, 0.1, 0.01])
     trq: list[np.ndarray] = []
 
     def answer(msr: Any, seq: int) -> Any:
         trq.append(msr.msr_jnt_trq.copy())
-        return fri.torque_cmd(msr, add, seq)
+        return fri_commands.torque_cmd(msr, add, seq)
 
     cfg, plant_cls = _exp1_plant()
     plant = _recording_plant(cfg, plant_cls)
@@ -445,10 +445,10 @@ def _answer(box: Any, jnt_pos: np.ndarray, k: Any = K_HOLD, d: Any = 0.7) -> Any
     """Prepare a cycle and answer it with a hold at jnt_pos; decide()'s torque."""
     from dataclasses import replace
 
-    from protocol import fri
+    from protocol import fri, fri_commands
 
     box.prepare(0)
-    cmd = fri.mirror_cmd(fri.decode_msr(box._datagram), 0)
+    cmd = fri_commands.mirror_cmd(fri.decode_msr(box._datagram), 0)
     box._cmd = replace(cmd, jnt_pos=np.float32(jnt_pos).astype(float),
                        jnt_stiffness=np.broadcast_to(np.float64(k), (7,)).copy(),
                        jnt_damping=np.broadcast_to(np.float64(d), (7,)).copy())

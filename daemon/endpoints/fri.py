@@ -53,10 +53,8 @@ from protocol.fri import (
     FriMsr,
     decode_msr,
     encode_cmd,
-    hold_cmd,
-    mirror_cmd,
-    torque_cmd,
 )
+from protocol.fri_commands import hold_cmd, mirror_cmd, torque_cmd
 from protocol.messages import (
     QUALITIES,
     SESSION_STATES,
