@@ -6,14 +6,9 @@ echoes the MSR's sendSeqCount (16-bit, wrapping). Only the configured remote's d
 accepted: others are counted as foreign, undecodable ones as malformed, CMDs that do not answer
 the current MSR as stale (and as late when they answer a cycle that went missing).
 
-MSR contents: msrJntPos = q + noise; cmdJntPos = msrJntPos (offset 0) while torque commanding;
-msrCartPos = cmdCartPos = the flange frame (3x4, base frame); msrJntTrq = the torque applied in
-the last step; estExtJntTrq = the plant's disturbance torque; jacobian (6x7 at the flange origin,
-base frame, rows X Y Z RZ RY RX), massMatrix (7x7) and gravity (7) from the box's own nominal
-model (no payload) at msrJntPos; timestamp = timestamp_start + box cycles * cycle [s], sent as
-float32 like every float (``--timestamp-start S`` emulates a box up for S seconds: at 1e5 s the
-float32 steps by 7.8 ms); desired sample times = the cycle (0.001 s unless ``--cycle-ms``);
-power 0x7F; control JNT_IMP (3); statistics from ``server.LinkQuality``. No joint velocity.
+The MSR of each cycle is built by ``sim_server.fri_msr`` (its docstring lists the contents);
+``--timestamp-start S`` emulates a box up for S seconds, ``--cycle-ms`` sets the cycle (1 ms
+unless told). This module is the box's socket and its session state machine.
 
 State machine (start in MON; the box runs a KRL loop "wait for PERFECT, friStart"):
 
@@ -53,34 +48,23 @@ import time
 from collections import deque
 from typing import Any
 
-import mujoco
 import numpy as np
 
 from protocol import fri
 from protocol.messages import Quality, SessionState
-from protocol.robot import DT, FLANGE_BODY, JOINT_NAMES, N_JOINTS, limits
-from sim_server.plant import Plant, gravity_at
-from sim_server.server import LinkQuality
+from protocol.robot import DT, JOINT_NAMES, N_JOINTS, limits
+from sim_server.fri_msr import MsrBuilder
+from sim_server.link_quality import LinkQuality
+from sim_server.plant import Plant
 
 DEFAULT_REMOTE = ("127.0.0.1", fri.FRI_DEFAULT_PORT)
 PERFECT_CYCLES = 200  # PERFECT cycles in MON before CMD
 MIRROR_TOL = 1e-3  # allowed |jntPos - (cmdJntPos + offset)| [rad]
-POWER_ON = 0x7F  # one bit per drive
 ERR_NONE = 0
 ERR_INTERPOLATION = 1  # jntPos did not mirror cmdJntPos + offset
 ERR_FLAGS = 2  # cmdFlags changed while in CMD
 ERR_LIMIT = 3  # torque, speed or range limit
 ERR_IMPEDANCE = 4  # jntStiffness or jntDamping out of range (not finite, < 0, damping > 1)
-_ID_FRAME = np.array([1.0, 0, 0, 0, 0, 1.0, 0, 0, 0, 0, 1.0, 0])
-_MSR_DEFAULTS: dict[str, Any] = dict(vars(fri.FriMsr()))
-_STATE_OF = {SessionState.MON: fri.FRI_STATE_MON, SessionState.CMD: fri.FRI_STATE_CMD}
-
-
-def _f32(a: np.ndarray) -> np.ndarray:
-    """a rounded to float32 (what the wire carries), as a read-only float64 array."""
-    out = np.asarray(a, dtype=np.float32).astype(np.float64)
-    out.setflags(write=False)
-    return out
 
 
 class FriFrontend:
@@ -131,24 +115,11 @@ class FriFrontend:
             raise
         self._sock.setblocking(False)
         self._buf = bytearray(2048)
-        # The box's model (nominal robot, no payload), on its own MjData.
-        self._m = plant.box_model
-        self._d = mujoco.MjData(self._m)
-        self._flange = self._m.body(FLANGE_BODY).id
-        self._jacp = np.zeros((3, self._m.nv))
-        self._jacr = np.zeros((3, self._m.nv))
-        self._mass = np.zeros((self._m.nv, self._m.nv))
-        self._grav = np.zeros(self._m.nv)
+        self._msr = MsrBuilder(plant, link, cycle_s=cycle_s,
+                               timestamp_start=self.timestamp_start)
         self._zero = np.zeros(N_JOINTS)
         self._work = np.zeros(N_JOINTS)
-        # Per-cycle values (set by publish).
-        self._msr_seq = 0
-        self._n_msr = 0
-        self._g = self._zero  # gravity as sent [Nm]
-        self._cmd_pos = self._zero  # cmdJntPos as sent [rad]
-        self._dq = self._zero
-        self._m_diag = self._zero
-        self._datagram = b""
+        self._datagram = b""  # the prepared MSR
         self._cmd: fri.FriCmd | None = None
         self._recv_ns = 0
         # Session.
@@ -174,64 +145,9 @@ class FriFrontend:
 
     # --- measurement -------------------------------------------------------------------------
 
-    def _box_model(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(gravity (7,), jacobian (42,), mass matrix (49,), flange frame (12,)) at q."""
-        m, d = self._m, self._d
-        gravity_at(m, d, q, self._grav)
-        mujoco.mj_makeM(m, d)
-        mujoco.mj_jacBody(m, d, self._jacp, self._jacr, self._flange)
-        mujoco.mj_fullM(m, d, self._mass)
-        r = self._jacr
-        jac = np.concatenate([self._jacp.ravel(), r[2], r[1], r[0]])  # X Y Z RZ RY RX
-        frame = np.empty(12)
-        frame.reshape(3, 4)[:, :3] = d.xmat[self._flange].reshape(3, 3)
-        frame.reshape(3, 4)[:, 3] = d.xpos[self._flange]
-        return self._grav.copy(), jac, self._mass.ravel().copy(), frame
-
     def prepare(self, seq: int) -> None:
-        p = self.plant
-        q, dq, tau_msr, tau_ext = p.measure()
-        g, jac, mass, frame = self._box_model(q)
-        self._msr_seq = seq & 0xFFFF
         self._cmd = None
-        self._g = _f32(g)
-        if p.tick == 0:  # before physics the box holds the arm: its sensors read the gravity
-            tau_msr = self._g  # torque (the daemon's rate limiter ramps from it), not zero
-        self._cmd_pos = _f32(q)
-        self._dq = dq
-        self._m_diag = mass[:: N_JOINTS + 1]
-        link = self.link
-        msr = object.__new__(fri.FriMsr)  # all fields below are built with the right shapes
-        msr.__dict__.update(_MSR_DEFAULTS)
-        msr.__dict__.update(
-            send_seq=self._msr_seq,
-            refl_seq=self._refl,
-            timestamp=self.timestamp_start + self._n_msr * self.cycle_s,
-            state=_STATE_OF[self.state],
-            quality=int(link.quality),
-            desired_msr_sample_time=self.cycle_s,
-            desired_cmd_sample_time=self.cycle_s,
-            answer_rate=link.answer_rate,
-            latency=link.latency_s,
-            jitter=link.jitter_s,
-            miss_rate=link.miss_rate,
-            miss_counter=link.miss_counter & 0xFFFFFFFF,
-            power=POWER_ON,
-            control=fri.FRI_CTRL_JNT_IMP,
-            error=self.error,
-            msr_jnt_pos=self._cmd_pos,
-            msr_cart_pos=frame,
-            cmd_jnt_pos=self._cmd_pos,
-            cmd_cart_pos=frame,
-            cmd_cart_pos_fri_offset=_ID_FRAME,
-            msr_jnt_trq=tau_msr,
-            est_ext_jnt_trq=tau_ext,
-            jacobian=jac,
-            mass_matrix=mass,
-            gravity=self._g,
-        )
-        self._datagram = fri.encode_msr(msr)
-        self._n_msr += 1
+        self._datagram = self._msr.build(seq, self._refl, self.state, self.error)
 
     def send(self) -> int:
         t = time.monotonic_ns()
@@ -294,7 +210,7 @@ class FriFrontend:
 
     def _mirrors(self, cmd: fri.FriCmd) -> bool:
         w = self._work
-        np.subtract(cmd.jnt_pos, self._cmd_pos, out=w)
+        np.subtract(cmd.jnt_pos, self._msr.cmd_pos, out=w)
         np.abs(w, out=w)
         return bool(w.max() <= self.mirror_tol)  # False for NaN (max propagates it)
 
@@ -306,7 +222,7 @@ class FriFrontend:
         if not stiff.any():
             return None if self._mirrors(cmd) else self._why_not_mirror(cmd, ~stiff)
         pos = cmd.jnt_pos
-        bad = ~stiff & ~(np.abs(pos - self._cmd_pos) <= self.mirror_tol)
+        bad = ~stiff & ~(np.abs(pos - self._msr.cmd_pos) <= self.mirror_tol)
         if bad.any():
             return self._why_not_mirror(cmd, bad)
         out = stiff & ~((pos >= self._q_min) & (pos <= self._q_max))
@@ -314,7 +230,7 @@ class FriFrontend:
             j = int(np.argmax(out))
             return (f"interpolation error: {JOINT_NAMES[j]} (joint {j + 1}) jntPos = "
                     f"{pos[j]:.4g} rad outside [{self._q_min[j]:.4g}, {self._q_max[j]:.4g}] rad")
-        prev = self._cmd_pos if self._last_pos is None else self._last_pos
+        prev = self._msr.cmd_pos if self._last_pos is None else self._last_pos
         step = np.abs(pos - prev)
         allowed = self._dq_max_cycle * (self._since + 1) + self.mirror_tol
         jump = stiff & ~(step <= allowed)
@@ -325,7 +241,7 @@ class FriFrontend:
         return None
 
     def _why_not_mirror(self, cmd: fri.FriCmd, bad: np.ndarray) -> str:
-        off = np.abs(cmd.jnt_pos - self._cmd_pos)
+        off = np.abs(cmd.jnt_pos - self._msr.cmd_pos)
         j = int(np.argmax(bad & ~(off <= self.mirror_tol)))
         return (f"interpolation error: jntPos does not mirror: {JOINT_NAMES[j]} (joint {j + 1}) "
                 f"{off[j]:.4g} rad off cmdJntPos with jntStiffness 0")
@@ -344,7 +260,7 @@ class FriFrontend:
         """Hand the answer's joint impedance to the plant for this cycle's physics steps; the
         added torque tau_FRI (zero without the JNTTRQ flag) [Nm]."""
         k = cmd.jnt_stiffness
-        damping = 2.0 * cmd.jnt_damping * np.sqrt(k * self._m_diag)  # D = 2 d sqrt(k M_ii)
+        damping = 2.0 * cmd.jnt_damping * np.sqrt(k * self._msr.mass_diag)  # D = 2 d sqrt(k M_ii)
         self.plant.command_impedance(cmd.jnt_pos, k, damping)
         return cmd.add_jnt_trq if cmd.cmd_flags & fri.FRI_CMD_JNTTRQ else self._zero
 

@@ -28,9 +28,10 @@ from protocol import keys
 from protocol.errors import ConfigError
 from protocol.robot import DT
 from sim_server.fri_front import DEFAULT_REMOTE, PERFECT_CYCLES, FriFrontend
+from sim_server.link_quality import LinkQuality
 from sim_server.plant import Plant
 from sim_server.scenarios import load_scenario
-from sim_server.server import LinkQuality, SimServer
+from sim_server.server import SimServer
 
 PROG = "eava sim"
 

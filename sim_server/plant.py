@@ -10,36 +10,24 @@ Two ways to command (the torque monitor checks the total motor torque in both):
 - plain torque (the default, the Zenoh front-end): ``step(tau)`` applies tau, the full torque.
 - the box's joint impedance (``command_impedance(q_ref, k, damping)``, the FRI box in CMD): every
   step applies tau = tau_add + g_box(q) + k (q_ref - q) - D dq with the step's own q, dq, where
-  tau_add is ``step``'s argument; g_box(q) is re-evaluated per step and the spring-damper is
-  written into MuJoCo's joint stiffness, qpos_spring and dof_damping (on top of the scenario's
-  friction) so the damping is integrated implicitly. It lasts until ``command_torque``, a stop
-  or a reset. With k = D = 0 it is pure torque control with gravity compensation. The spring is
-  explicit, the damping implicit: a step is stable while DT^2 k < 4 I + 2 DT D (I the joint's
-  true inertia). Without armature A6 (joint 7, I = 4.7e-5 kg m^2 bare) needs D > DT k / 2,
-  e.g. D = 0.14 Nm s/rad at k = 200 (damping ratio 0.7): an undamped k = 200 diverges there.
+  tau_add is ``step``'s argument. It lasts until ``command_torque``, a stop or a reset.
 
-Hold (the box's fallback, also ``stop()``): tau = g_box(q) + K (q_stop - q) - D dq, with
-g_box the gravity of the *nominal* robot (no payload: the box knows only its configured load),
-K = ``HOLD_STIFFNESS``, D = ``HOLD_DAMPING``. The spring to the stopped pose is what the box's
-position hold does; without it the unmodelled payload (up to ~12 Nm at A2 for the paper's
-1.37 kg at ~0.9 m) would make the arm sag under damping alone. K and D are written into MuJoCo's
-joint stiffness and damping so the implicit integrator treats the damping implicitly: stable at
-1 ms even for A6, whose inertia (2.5e-5 kg m^2) would make an explicit D dq term diverge.
+The hold (``stop()``) and the joint impedance are the box's spring-damper
+(``sim_server.joint_impedance``); the impulses and pushes are ``sim_server.disturbances``; g_box
+is the box's nominal model (``sim_server.box_model``).
 """
 
 from __future__ import annotations
-
-import math
 
 import mujoco
 import numpy as np
 
 from protocol.robot import DT, JOINT_NAMES, N_JOINTS, limits
+from sim_server.box_model import gravity_at
+from sim_server.disturbances import Disturbances
+from sim_server.joint_impedance import HOLD_DAMPING, HOLD_STIFFNESS, JointImpedance
 from sim_server.plant_model import build_model, true_parameters
 from sim_server.scenarios import PlantConfig
-
-HOLD_STIFFNESS = 1000.0  # [Nm/rad] position hold after a stop (KRC joint-impedance order)
-HOLD_DAMPING = 30.0  # [Nm s/rad] added to the joints' viscous friction while holding
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -48,27 +36,14 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
-def gravity_at(m: mujoco.MjModel, d: mujoco.MjData, q: np.ndarray, out: np.ndarray) -> None:
-    """g(q) of model ``m`` into ``out`` (nv,), using ``d`` as scratch: RNE without the inertial
-    term at zero velocity, C(q, 0) 0 + g(q) = g(q). Leaves d's kinematics and COM positions at q
-    (what mj_makeM and mj_jacBody need next)."""
-    d.qpos[:] = q
-    d.qvel[:] = 0.0
-    mujoco.mj_kinematics(m, d)
-    mujoco.mj_comPos(m, d)
-    mujoco.mj_comVel(m, d)
-    mujoco.mj_rne(m, d, 0, out)
-
-
 class Plant:
     """MuJoCo LWR IV+ plant. ``cfg``: scenario; ``seed``: measurement-noise seed; ``q0``: initial
     pose [rad] (zeros if None); ``stop_on_limit``: stop and hold on the first limit violation
     (otherwise violations are only flagged and torques clipped); ``hold_stiffness`` [Nm/rad] and
     ``hold_damping`` [Nm s/rad]: the hold gains, scalar or (7,).
 
-    Time: ``tick`` counts steps, ``t = tick * DT`` [s]. Disturbances are scheduled on ticks:
-    one is active during the step from tick k when round(t0 / DT) <= k < that + round(duration / DT)
-    (at least one tick).
+    Time: ``tick`` counts steps, ``t = tick * DT`` [s]; the disturbances are scheduled on ticks
+    (``sim_server.disturbances``).
     """
 
     def __init__(
@@ -91,40 +66,9 @@ class Plant:
         self.box_data = mujoco.MjData(self.box_model)
         self._pi_true = _readonly(true_parameters(self.model))
 
-        self._hold_k = np.broadcast_to(np.asarray(hold_stiffness, float), (N_JOINTS,)).copy()
-        self._hold_d = np.broadcast_to(np.asarray(hold_damping, float), (N_JOINTS,)).copy()
-        if np.any(self._hold_k < 0) or np.any(self._hold_d < 0):
-            raise ValueError("Plant: hold_stiffness and hold_damping must be >= 0")
-        self._damping0 = self.model.dof_damping.copy()  # the scenario's viscous friction
-        self._stiffness0 = self.model.jnt_stiffness.copy()
-        self._spring0 = self.model.qpos_spring.copy()
-        # The box's joint impedance (command_impedance): off, or its stiffness and damping.
-        self._imp = False
-        self._imp_k = np.zeros(N_JOINTS)
-        self._imp_d = np.zeros(N_JOINTS)
-        self._imp_q = np.zeros(N_JOINTS)
+        self._joints = JointImpedance(self.model, hold_stiffness, hold_damping)
         self._tau_cmd = np.zeros(N_JOINTS)  # total motor torque of the step (impedance mode)
-
-        # Disturbance schedules on the tick grid.
-        self._impulses = [
-            (
-                imp.joint - 1,
-                round(imp.t0 / DT),
-                round(imp.t0 / DT) + max(1, round(imp.duration / DT)),
-                imp.torque,
-            )
-            for imp in self.cfg.impulses
-        ]
-        self._pushes = [
-            (
-                self.model.body(p.body).id,
-                round(p.t0 / DT),
-                max(1, round(p.duration / DT)),
-                np.array(p.force, dtype=float),
-                p.profile == "half_sine",
-            )
-            for p in self.cfg.pushes
-        ]
+        self._disturbances = Disturbances(self.cfg, self.model, self.data)
 
         # Preallocated work buffers (the hot path allocates as little as possible).
         self._tau_max = np.array(self.limits.tau_max)
@@ -132,24 +76,15 @@ class Plant:
         self._tau_msr = np.zeros(N_JOINTS)
         self._tau_ext = np.zeros(N_JOINTS)
         self._g_box = np.zeros(N_JOINTS)
-        self._jacp = np.zeros((3, self.model.nv))
         self._work7 = np.zeros(N_JOINTS)
-        self._f3, self._r3, self._m3 = np.zeros(3), np.zeros(3), np.zeros(3)
         self._work21 = np.zeros(3 * N_JOINTS)
         lim = self.limits
         self._state_bound = np.concatenate([lim.q_max, -lim.q_min, lim.dq_max])
         self._clip_now = False
         # Views into MjData (stable for the life of self.data).
         self._qpos, self._qvel, self._ctrl = self.data.qpos, self.data.qvel, self.data.ctrl
-        self._qfrc = self.data.qfrc_applied
-        self._xpos, self._xipos, self._xfrc = (
-            self.data.xpos,
-            self.data.xipos,
-            self.data.xfrc_applied,
-        )
         self._q_noise = np.zeros(N_JOINTS)
         self._dq_noise = np.zeros(N_JOINTS)
-        self._xfrc_dirty = False
         self._rng = np.random.default_rng(seed)
         self.reset(np.zeros(N_JOINTS) if q0 is None else q0)
 
@@ -167,7 +102,7 @@ class Plant:
             raise ValueError(f"Plant.reset: q0 outside the joint range: {q0}")
         if seed is not None:
             self._rng = np.random.default_rng(seed)
-        self._release_hold()
+        self._joints.release()
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[:] = q0
         self.data.qvel[:] = dq0
@@ -190,23 +125,14 @@ class Plant:
             return
         self.stopped = True
         self.stop_tick = self.tick
-        self._imp = False  # the hold replaces the commanded impedance
         self._q_stop = self.data.qpos.copy()
-        self.model.jnt_stiffness[:] = self._stiffness0 + self._hold_k
-        self.model.qpos_spring[:] = self._q_stop
-        self.model.dof_damping[:] = self._damping0 + self._hold_d
+        self._joints.hold(self._q_stop)  # the hold replaces the commanded impedance
         self._stop_reason = reason
 
     def resume(self) -> None:
         """Leave the hold; commands are applied again. Flags and the violation record stay."""
-        self._release_hold()
+        self._joints.release()
         self.stopped = False
-
-    def _release_hold(self) -> None:
-        self._imp = False
-        self.model.jnt_stiffness[:] = self._stiffness0
-        self.model.qpos_spring[:] = self._spring0
-        self.model.dof_damping[:] = self._damping0
 
     # --- command modes -----------------------------------------------------------------------
 
@@ -228,29 +154,17 @@ class Plant:
             raise ValueError("Plant.command_impedance: stiffness and damping must be >= 0")
         if self.stopped:
             return
-        self._imp = True
-        self._imp_q[:] = q_ref
-        self._imp_k[:] = k
-        self._imp_d[:] = d
-        m, k0 = self.model, self._stiffness0
-        k_total = k0 + k
-        m.jnt_stiffness[:] = k_total
-        # One spring with the scenario's: k0 (s0 - q) + k (q_ref - q) = (k0 + k) (s - q).
-        has = k_total > 0.0
-        m.qpos_spring[:] = np.where(
-            has, (k0 * self._spring0 + k * q_ref) / np.where(has, k_total, 1.0), self._spring0
-        )
-        m.dof_damping[:] = self._damping0 + d
+        self._joints.command(q_ref, k, d)
 
     def command_torque(self) -> None:
         """Plain torque control (the default): step(tau) applies tau, the full torque."""
-        if self._imp:
-            self._release_hold()
+        if self._joints.active:
+            self._joints.release()
 
     @property
     def impedance(self) -> bool:
         """Whether the box's joint impedance is commanded (``command_impedance``)."""
-        return self._imp
+        return self._joints.active
 
     # --- the cycle ---------------------------------------------------------------------------
 
@@ -261,19 +175,14 @@ class Plant:
         tau = np.asarray(tau, dtype=float)
         if tau.shape != (N_JOINTS,):
             raise ValueError(f"Plant.step: tau shape {tau.shape}, expected ({N_JOINTS},)")
-        m, d, k = self.model, self.data, self.tick
+        m, d, k, joints = self.model, self.data, self.tick, self._joints
 
-        if self._imp and not self.stopped:
+        if joints.active and not self.stopped:
             # The box's joint impedance at this step's state: tau + g_box(q) + K (q_ref - q)
             # - D dq; the monitor below checks this total.
             g, qpos, total = self._g_box, self._qpos, self._tau_cmd
             gravity_at(self.box_model, self.box_data, qpos, g)
-            np.subtract(self._imp_q, qpos, out=total)
-            total *= self._imp_k
-            np.multiply(self._imp_d, self._qvel, out=self._work7)
-            total -= self._work7
-            total += g
-            total += tau
+            joints.commanded_torque(qpos, self._qvel, g, tau, total)
             tau = total
 
         if not self.stopped:
@@ -296,11 +205,7 @@ class Plant:
             np.minimum(g, self._tau_max, out=g)
             np.maximum(g, self._tau_min, out=g)
             self._ctrl[:] = g
-            np.subtract(self._q_stop, qpos, out=msr)
-            msr *= self._hold_k
-            np.multiply(self._hold_d, self._qvel, out=self._work7)
-            msr -= self._work7
-            msr += g
+            joints.hold_torque(self._q_stop, qpos, self._qvel, g, msr)
         else:
             if self._clip_now:
                 # Saturation: clip to +-tau_max; a non-finite command becomes 0 (only reachable
@@ -311,55 +216,19 @@ class Plant:
             else:
                 msr[:] = tau
             self._ctrl[:] = msr
-            if self._imp:
+            if joints.active:
                 # MuJoCo applies the spring-damper as joint stiffness/damping (implicit): the
                 # actuators apply the rest of the motor torque.
-                w = self._work7
-                np.subtract(self._imp_q, self._qpos, out=w)
-                w *= self._imp_k
-                self._ctrl -= w
-                np.multiply(self._imp_d, self._qvel, out=w)
-                self._ctrl += w
+                joints.leave_to_mujoco(self._ctrl, self._qpos, self._qvel)
         self._clip_now = False
 
-        self._apply_disturbances(k)
+        self._disturbances.apply(k, self._tau_ext)
         mujoco.mj_step2(m, d)
         self.tick = k + 1
 
         if not self.stopped:
             self._check_state()
         self._draw_noise()
-
-    def _apply_disturbances(self, k: int) -> None:
-        """Impulses into qfrc_applied, pushes into xfrc_applied; their joint-space sum (impulses +
-        J^T F) into tau_ext, using the kinematics mj_step1 just computed."""
-        d, ext = self.data, self._tau_ext
-        if not (self._impulses or self._pushes):
-            return  # tau_ext stays zero, as does qfrc_applied
-        ext[:] = 0.0
-        for j, k0, k1, torque in self._impulses:
-            if k0 <= k < k1:
-                ext[j] += torque
-        self._qfrc[:] = ext
-        if self._xfrc_dirty:
-            self._xfrc[:] = 0.0
-            self._xfrc_dirty = False
-        f, r, moment = self._f3, self._r3, self._m3
-        for body, k0, n, force, half_sine in self._pushes:
-            if not k0 <= k < k0 + n:
-                continue
-            # Half sine sampled at the tick's midpoint: F sin(pi (k - k0 + 1/2) / n).
-            np.multiply(force, math.sin(math.pi * (k - k0 + 0.5) / n) if half_sine else 1.0, out=f)
-            # xfrc_applied acts at the body's COM; add the moment (x_origin - x_com) x F so the
-            # force acts at the body frame origin.
-            np.subtract(self._xpos[body], self._xipos[body], out=r)
-            mujoco.mju_cross(moment, r, f)
-            xfrc = self._xfrc[body]
-            xfrc[:3] += f
-            xfrc[3:] += moment
-            mujoco.mj_jacBody(self.model, d, self._jacp, None, body)
-            ext += self._jacp.T @ f  # tau_ext = J^T F, J: translational Jacobian at the origin
-            self._xfrc_dirty = True
 
     def _torque_violation(self, tau: np.ndarray, k: int) -> None:
         """Slow path of the torque monitor: count the saturated tick, flag, maybe stop."""
@@ -469,5 +338,5 @@ class Plant:
 
     @property
     def pi_true(self) -> np.ndarray:
-        """The plant's true inertial parameters (70,), see ``scenarios.true_parameters``."""
+        """The plant's true inertial parameters (70,), see ``plant_model.true_parameters``."""
         return self._pi_true

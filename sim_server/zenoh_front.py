@@ -41,8 +41,8 @@ from protocol import keys
 from protocol.messages import CommandMode, JointState, SessionState, TorqueCommand, trusted
 from protocol.robot import N_JOINTS
 from protocol.wire import decode_command, encode_state, encode_status
+from sim_server.link_quality import LinkQuality
 from sim_server.plant import Plant
-from sim_server.server import LinkQuality
 
 TICK_NS = 1_000_000  # plant step [ns]
 

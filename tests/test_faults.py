@@ -159,6 +159,20 @@ def hold_latency(trace: Path) -> int:
     return int(after[0])
 
 
+def kill_daemon_mid_motion(d: Proc, s: Proc, moving: Callable[[], bool], what: str
+                           ) -> dict[str, Any]:
+    """Once ``moving`` holds, SIGKILL the daemon and let the sim end on its own (exit 0); both
+    stopped whatever happens. The sim's summary."""
+    try:
+        wait_until(moving, what=what)
+        d.stop(signal.SIGKILL)
+        assert s.wait(WAIT) == 0
+    finally:
+        d.stop()
+        s.stop()
+    return s.summary()
+
+
 def test_daemon_killed_mid_motion_the_zenoh_sim_holds_within_two_cycles(
         tmp_path: Path, reg: Path) -> None:
     port = free_port()
@@ -166,14 +180,8 @@ def test_daemon_killed_mid_motion_the_zenoh_sim_holds_within_two_cycles(
             "--trace", str(tmp_path / "sim.npz"))
     with TcpProxy(("127.0.0.1", port)) as proxy:
         d = daemon(tmp_path, reg, f"zenoh://tcp/127.0.0.1:{proxy.port}")
-        try:
-            wait_until(lambda: proxy.snapshot()["chunks"] > 400, what="commands flowing")
-            d.stop(signal.SIGKILL)
-            assert s.wait(WAIT) == 0
-        finally:
-            d.stop()
-            s.stop()
-    ss = s.summary()
+        ss = kill_daemon_mid_motion(d, s, lambda: proxy.snapshot()["chunks"] > 400,
+                                    "commands flowing")
     assert ss["reason"] == "commands lost" and ss["state"] == "MON"
     assert 0 <= hold_latency(tmp_path / "sim.npz") <= 2
 
@@ -186,14 +194,8 @@ def test_daemon_killed_mid_motion_the_fri_box_holds_within_two_cycles(
         box = f"{relay.box_side[0]}:{relay.box_side[1]}"
         s = sim(tmp_path, "--frontend", "fri", "--remote", box, "--listen", "none",
                 "--duration", "2", "--trace", str(tmp_path / "sim.npz"))
-        try:
-            wait_until(lambda: relay.cmd_run > 100, what="box in CMD for 100 cycles")
-            d.stop(signal.SIGKILL)
-            assert s.wait(WAIT) == 0
-        finally:
-            d.stop()
-            s.stop()
-    ss = s.summary()
+        ss = kill_daemon_mid_motion(d, s, lambda: relay.cmd_run > 100,
+                                    "box in CMD for 100 cycles")
     # on a loaded machine the box may fall back and re-enter CMD before the kill: >= 1 entry
     assert ss["cmd_entries"] >= 1 and ss["reason"] == "commands lost" and ss["state"] == "MON"
     assert 0 <= hold_latency(tmp_path / "sim.npz") <= 2

@@ -1,4 +1,5 @@
-"""sim_server.plant: the simulated box cycle, limit monitor and hold, disturbances, noise.
+"""sim_server.plant (with its box_model, joint_impedance and disturbances): the simulated box
+cycle, limit monitor and hold, disturbances, noise.
 
 Oracles: Pinocchio RNEA for the box's gravity model, an independently computed mj_jac for
 J^T F, and twin plants (a disturbance versus the same torque commanded) for its effect.
@@ -14,7 +15,8 @@ import pinocchio as pin
 import pytest
 
 from protocol.robot import DT, LWR4PLUS_XML, N_JOINTS, limits
-from sim_server.plant import Plant, gravity_at
+from sim_server.box_model import gravity_at
+from sim_server.plant import Plant
 from sim_server.plant_model import true_parameters
 from sim_server.scenarios import Friction, Impulse, Noise, Payload, PlantConfig, Push
 

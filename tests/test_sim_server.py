@@ -24,9 +24,9 @@ from simproc import SimProcess
 from experiments.transport import free_port
 from protocol import keys, wire
 from protocol.messages import CommandMode, JointState, Quality, SessionState, TorqueCommand
+from sim_server.link_quality import LinkQuality
 from sim_server.plant import Plant
 from sim_server.scenarios import PlantConfig
-from sim_server.server import LinkQuality
 
 ROOT = Path(__file__).resolve().parents[1]
 Q0 = [0.0, 0.9, 0.0, -1.4, 0.0, 0.84, 0.0]
