@@ -59,6 +59,4 @@ def warm_up() -> float:
 
 
 # the modules that define kernels (each registers its warm-up with ``on_warm_up``)
-KERNEL_MODULES: list[str] = [
-    "daemon.control.kernels",
-]
+KERNEL_MODULES: list[str] = []
