@@ -59,4 +59,6 @@ def warm_up() -> float:
 
 
 # the modules that define kernels (each registers its warm-up with ``on_warm_up``)
-KERNEL_MODULES: list[str] = []
+KERNEL_MODULES: list[str] = [
+    "daemon.control.kernels",
+]

@@ -3,7 +3,8 @@
 - step_us.<controller>: controller step p50/p99/p99.9 [us], timed inside a closed loop with the
   MuJoCo plant (experiment 1), plus step_floor_ratio: step p50 over the p50 of the
   Pinocchio calls a CA+eAVA step makes, back to back with no Python around them (3 joint-torque
-  regressors and 1 kinetic-energy regressor);
+  regressors and 1 kinetic-energy regressor); step_us/step_floor_ratio.ca-eava-all-links: the
+  same for CA+eAVA on experiment 2b's configuration (all 7 links adapt, the same 4 calls);
 - lockstep_speed.inproc: simulated seconds per wall second of a whole in-process experiment;
 - telemetry_us_per_tick: cost of Telemetry.push per tick, off and saving a recording;
 - fri_codec: the FRI 1.x codec per call [us] (median of repeats): decode_msr_us, encode_cmd_us,
@@ -43,13 +44,16 @@ def _pct(x: np.ndarray) -> dict[str, float]:
     }
 
 
-def step_times(controller: str, ticks: int) -> np.ndarray:
-    """Per-tick controller step times [us] in the exp1 closed loop."""
+def step_times(controller: str, ticks: int, experiment: str = "exp1") -> np.ndarray:
+    """Per-tick controller step times [us] in the closed loop of ``experiment`` (kernels
+    warmed up first)."""
+    from daemon import jit
     from daemon.control.controller import AdaptiveController
     from experiments.config import load
     from sim_server.plant import Plant
 
-    exp = load("exp1")
+    jit.warm_up()
+    exp = load(experiment)
     cfg = exp.controller_config(controller)
     traj = exp.task.trajectory
     plant = Plant(exp.plant, q0=traj(0.0)[0] + exp.task.initial_error)
@@ -193,6 +197,9 @@ def run(ticks: int, quick: bool = False) -> dict[str, Any]:
         x = step_times(c, ticks)
         res["step_us"][c] = _pct(x)
         res["step_floor_ratio"][c] = res["step_us"][c]["p50"] / res["floor_us"]["p50"]
+    all_links = "ca-eava-all-links"  # exp2b: every link adapts
+    res["step_us"][all_links] = _pct(step_times("ca-eava", ticks, "exp2b"))
+    res["step_floor_ratio"][all_links] = res["step_us"][all_links]["p50"] / res["floor_us"]["p50"]
     res["gc_policy_step_us"] = gc_policies(ticks)
     res["lockstep_speed"] = {"inproc": lockstep_inproc(2.0 if quick else 4.0)}
     if not quick:

@@ -12,8 +12,11 @@ Adaptation: natural law (eq. 6) driven by l = Y_r^T s + kappa W^T y_tilde (eq. 1
 
 from __future__ import annotations
 
+import types
+
 import numpy as np
 
+from daemon import jit
 from daemon.control.ava import Blending, GlobalAction, uncertainty
 from daemon.control.config import ControllerConfig
 from daemon.control.model import NominalModel
@@ -63,15 +66,34 @@ class AdaptiveController:
         self._q_identity = bool(np.all(cfg.Q == 1.0))
         self._kappa = np.array(cfg.kappa)  # 0-d: numpy takes it faster than a Python float
         self.diag = Diagnostics()
+        if jit.ENABLED:  # the compiled components; with K = k I the fused step (compiled.py)
+            from daemon.control import compiled
+
+            self._classes: tuple[type, type, type] = (
+                compiled.CompiledNaturalAdaptation, compiled.CompiledBlending,
+                compiled.CompiledFilteredRegressor)
+        else:  # the reference
+            self._classes = (NaturalAdaptation, Blending, FilteredRegressor)
         self.reset()
+        if jit.ENABLED and self._k_uniform is not None:
+            self._model, self._data = self.nominal.model, self.nominal.data
+            self._pin_in = np.zeros((3, N_JOINTS))  # v1, half_acc, v2: the inputs of Y_H
+            self._v1, self._half_acc, self._v2 = self._pin_in
+            self._half_k, self._two_k = 0.5 * self._k_uniform, 2.0 * self._k_uniform
+            self._kappa_f = float(cfg.kappa)
+            self._no_sample = np.zeros((N_JOINTS, 10 * N_JOINTS))
+            self._no_ke = np.zeros(10 * N_JOINTS)
+            self.step = types.MethodType(compiled.fused_step, self)  # type: ignore[method-assign]
 
     def reset(self) -> None:
         """Back to the initial estimate and the initial internal states."""
         cfg = self.cfg
-        self.adaptation = NaturalAdaptation(
+        adaptation_cls, blending_cls, filtered_cls = self._classes
+        self.adaptation = adaptation_cls(
             self.pi0, cfg.adapt_mask, cfg.gamma if cfg.adapts else 0.0, cfg.dt
         )
-        self.blending = Blending(
+        self._active = bool(self.adaptation.active)
+        self.blending = blending_cls(
             sigma_bar=cfg.sigma_bar,
             K=cfg.K,
             K_sl=cfg.K_sigma_low,
@@ -84,7 +106,7 @@ class AdaptiveController:
             sigma_floor=cfg.sigma_floor,
             constant=not cfg.blends,
         )
-        self.filtered = FilteredRegressor(self.regressors, cfg.T_filter, cfg.dt, substep=cfg.dt)
+        self.filtered = filtered_cls(self.regressors, cfg.T_filter, cfg.dt, substep=cfg.dt)
         self.nominal.set_parameters(self.adaptation.pi_hat)
         self._tau_prev = np.zeros(N_JOINTS)
 
