@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from daemon import gate_kernel, jit
 from protocol.messages import JointState
 from protocol.robot import JOINT_NAMES, N_JOINTS, RobotLimits
 
@@ -80,17 +81,31 @@ _UNITS = {"position": ("rad", "q"), "step": ("rad", "|q - q_prev|"), "speed": ("
 class PositionCheck:
     """Range and step check: ``check(q, q_prev, dt)`` is lo <= q <= hi and
     |q - q_prev| <= step_rate * dt + step_slack (q_prev None: no step check); False for NaN.
-    lo, hi [rad], step_rate [rad/s] (7,); one reduction on preallocated buffers."""
+    lo, hi [rad], step_rate [rad/s] (7,); one reduction on preallocated buffers, or one compiled
+    call (``gate_kernel.position_ok``, the same verdict) when ``compiled`` (None:
+    ``daemon.jit.ENABLED``)."""
 
     def __init__(self, lo: np.ndarray, hi: np.ndarray, step_rate: np.ndarray,
-                 step_slack: float = DEFAULT_STEP_SLACK) -> None:
+                 step_slack: float = DEFAULT_STEP_SLACK, *, compiled: bool | None = None) -> None:
         self._bound = np.concatenate([hi, -np.asarray(lo)])
         self.step_rate = np.asarray(step_rate, dtype=float)
         self.step_slack = float(step_slack)
         self._w = np.zeros(2 * N_JOINTS)
         self._s = np.zeros(N_JOINTS)
+        self._kbound = np.ascontiguousarray(self._bound.reshape(2, N_JOINTS), dtype=float)
+        self._kstep = np.ascontiguousarray(self.step_rate, dtype=float)
+        self.compiled = jit.ENABLED if compiled is None else bool(compiled)
+        if self.compiled:
+            gate_kernel.warm_up()
 
     def __call__(self, q: np.ndarray, q_prev: np.ndarray | None, dt: float) -> bool:
+        if self.compiled and _vec(q) and (q_prev is None or _vec(q_prev)):
+            return _position_ok(q, q if q_prev is None else q_prev, q_prev is not None, dt,
+                                self._kbound, self._kstep, self.step_slack)
+        return self.reference(q, q_prev, dt)
+
+    def reference(self, q: np.ndarray, q_prev: np.ndarray | None, dt: float) -> bool:
+        """The check on numpy buffers (the reference of the compiled call)."""
         w = self._w
         w[:7] = q
         np.negative(q, out=w[7:])
@@ -119,6 +134,7 @@ class PlausibilityGate:
         speed_factor: float = DEFAULT_SPEED_FACTOR,
         torque_factor: float = DEFAULT_TORQUE_FACTOR,
         max_in_row: int = DEFAULT_MAX_IN_ROW,
+        compiled: bool | None = None,
     ) -> None:
         for name, v in (("margin", margin), ("step_slack", step_slack)):
             if not (math.isfinite(v) and v >= 0.0):
@@ -143,6 +159,12 @@ class PlausibilityGate:
         self._bound = np.concatenate([self.hi, -self.lo, self.dq_bound, self.tau_bound,
                                       self.tau_bound])
         self._no_gravity = np.zeros(N_JOINTS)
+        self._kbound = np.ascontiguousarray(self._bound.reshape(5, N_JOINTS))
+        self._kstep = np.ascontiguousarray(self.step_rate, dtype=float)
+        self.compiled = jit.ENABLED if compiled is None else bool(compiled)
+        if self.compiled:
+            gate_kernel.warm_up()
+            self.check = self._check_compiled  # type: ignore[method-assign]
 
     @property
     def rejected(self) -> int:
@@ -172,6 +194,23 @@ class PlausibilityGate:
             self.in_row = 0
             return None
         rej = self._why(q, dq, tau, g, q_prev, dt)
+        self.counts[rej.reason] += 1
+        self.in_row += 1
+        self.last = rej
+        return rej
+
+    def _check_compiled(self, state: JointState, q_prev: np.ndarray | None, dt: float,
+                        gravity: np.ndarray | None = None) -> Rejection | None:
+        """``check`` with its fast path by ``gate_kernel.state_ok`` (the same verdicts)."""
+        g = self._no_gravity if gravity is None else gravity
+        q = state.q
+        if not (_vec(g) and (q_prev is None or _vec(q_prev))):
+            return PlausibilityGate.check(self, state, q_prev, dt, gravity)
+        if _state_ok(q, state.dq, state.tau_msr, g, q if q_prev is None else q_prev,
+                     q_prev is not None, dt, self._kbound, self._kstep, self.step_slack):
+            self.in_row = 0
+            return None
+        rej = self._why(q, state.dq, state.tau_msr, g, q_prev, dt)
         self.counts[rej.reason] += 1
         self.in_row += 1
         self.last = rej
@@ -231,3 +270,13 @@ class PlausibilityGate:
             if not abs(g[j]) <= self.tau_bound[j]:
                 return Rejection("gravity", j, float(abs(g[j])), 0.0, float(self.tau_bound[j]))
         raise AssertionError("gate: a state failed but no check names why")  # pragma: no cover
+
+
+_F64 = np.dtype(np.float64)
+_position_ok = gate_kernel.position_ok
+_state_ok = gate_kernel.state_ok
+
+
+def _vec(x: object) -> bool:
+    """Whether x is a float64 (7,) array (what the compiled checks take)."""
+    return type(x) is np.ndarray and x.dtype is _F64 and x.shape == (N_JOINTS,)

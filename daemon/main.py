@@ -150,6 +150,7 @@ def _make_loop(args: argparse.Namespace, plan: Plan, session: Session, controlle
 
 
 def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: list[str]) -> int:
+    from daemon import jit
     from daemon.loop_summary import LoopSummary
     from daemon.timing import RealtimePolicy
     from daemon.trace import TraceRecorder
@@ -166,6 +167,8 @@ def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: li
     summary: dict[str, Any] = {"endpoint_url": args.endpoint, "controller": args.controller,
                                "config": plan.config_name}
     code, reason = EXIT_OK, ""
+    # every compiled kernel loaded (or compiled) before the endpoint opens: none inside the loop
+    summary["jit_warmup_s"] = jit.warm_up()
     try:
         endpoint = open_endpoint(args.endpoint, args.robot)
     except EndpointError as e:

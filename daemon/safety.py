@@ -49,6 +49,7 @@ from math import isfinite
 import numpy as np
 import numpy.typing as npt
 
+from daemon import jit, safety_kernel
 from daemon.errors import ConfigError, SafetyViolation
 from protocol.robot import DT, N_JOINTS, RobotLimits
 
@@ -174,6 +175,9 @@ class SafetyChain:
     joints whose dq is not finite; flag NONFINITE); a non-finite state skips the envelope stage,
     which cannot judge it, and a non-finite gravity counts as zero. The fallback then goes
     through the rate limiter, so the output ramps toward it at ``max_delta`` per tick.
+
+    compiled: ``apply`` runs the law as one compiled call (``daemon.safety_kernel``, the same
+    bits) instead of the reference on Python floats; None: ``daemon.jit.ENABLED``.
     """
 
     def __init__(
@@ -185,6 +189,7 @@ class SafetyChain:
         margin: npt.ArrayLike = DEFAULT_MARGIN,
         damping: npt.ArrayLike | None = None,
         speed_fraction: float = DEFAULT_SPEED_FRACTION,
+        compiled: bool | None = None,
     ) -> None:
         if not (isfinite(dt) and dt > 0.0):
             raise ConfigError("dt", f"must be a finite period > 0 [s], got {dt!r}")
@@ -234,11 +239,20 @@ class SafetyChain:
         self._view.flags.writeable = False
         self.counters = SafetyCounters()
         self.last_flags = 0
+        self.compiled = jit.ENABLED if compiled is None else bool(compiled)
+        # the compiled law's state: its parameters, and tau_add (the rate limiter's reference)
+        self._kparams = np.array([q_lo, q_hi, v_max, self.damping, self.tau_max, self.rate,
+                                  self._q_rest])
+        self._kprev = np.zeros(N_JOINTS)
+        self._kzero = np.zeros(N_JOINTS)
+        if self.compiled:
+            safety_kernel.warm_up()
+            self.apply = self._apply_compiled  # type: ignore[method-assign]
 
     @property
     def tau_prev(self) -> np.ndarray:
         """The last tau_add [Nm] (the rate limiter's reference), a copy."""
-        return np.array(self._prev)
+        return self._kprev.copy() if self.compiled else np.array(self._prev)
 
     def reset(self, tau_prev: npt.ArrayLike | None = None) -> None:
         """Set the rate limiter's reference to ``tau_prev`` [Nm], a tau_add (default zeros: the
@@ -254,6 +268,7 @@ class SafetyChain:
                 joints = np.flatnonzero(over).tolist()
                 raise ConfigError("tau_prev", f"exceeds tau_max on joints {joints}")
         self._prev = prev.tolist()
+        self._kprev[:] = prev
         self._out[:] = self._prev
         c = self.counters  # in place: holders of a reference see the reset
         c.nonfinite = c.clamped = c.rate_limited = c.envelope = 0
@@ -327,6 +342,40 @@ class SafetyChain:
             self.counters.clamped += n_clamp
         self.last_flags = flags
         return self._view
+
+    def _apply_compiled(
+        self, tau: npt.ArrayLike, q: npt.ArrayLike, dq: npt.ArrayLike,
+        gravity: npt.ArrayLike | None = None, dt: float | None = None,
+    ) -> np.ndarray:
+        """``apply`` by ``safety_kernel.chain``: the same law, arguments, result and errors."""
+        g = self._kzero if gravity is None else _fast_vec("gravity", gravity)
+        if dt is not None and dt != self._delta_dt:
+            if not (isfinite(dt) and dt > 0.0):
+                raise SafetyViolation(f"dt: must be a finite span > 0 [s], got {dt!r}")
+            self._delta_dt = float(dt)
+        r = _chain(_fast_vec("tau", tau), _fast_vec("q", q), _fast_vec("dq", dq), g,
+                   self._delta_dt, self._kparams, self._kprev, self._out)
+        if r:
+            flags, n_env, n_rate, n_clamp = safety_kernel.unpack(r)
+            c = self.counters
+            c.nonfinite += flags & SafetyFlag.NONFINITE.value
+            c.envelope += n_env
+            c.rate_limited += n_rate
+            c.clamped += n_clamp
+            self.last_flags = flags
+        else:
+            self.last_flags = 0
+        return self._view
+
+
+_chain = safety_kernel.chain
+
+
+def _fast_vec(name: str, x: npt.ArrayLike) -> np.ndarray:
+    """``x`` as a float64 (7,) array (itself when it is one); SafetyViolation on a wrong shape."""
+    if type(x) is np.ndarray and x.dtype is _F64 and x.shape == _SHAPE:
+        return x
+    return np.array(_as_list(name, x))
 
 
 def _fast_list(name: str, x: npt.ArrayLike) -> list[float]:

@@ -10,6 +10,12 @@
 - fri_codec: the FRI 1.x codec per call [us] (median of repeats): decode_msr_us, encode_cmd_us,
   torque_cmd_encode_us (torque_cmd + encode_cmd: the daemon's answer) and encode_msr_us (the
   simulated box);
+- cycle_us.<transport> (fri, zenoh, inproc): the daemon's work per cycle p50/p99/p99.9 [us], from
+  the state's bytes to the command's (the endpoint's decode, ``ControlLoop.tick``, the encode),
+  replayed in process on a recorded exp1 run (``experiments.cycle_bench``), with
+  cycle_floor_ratio.<transport> (that p99 over the floor's p99), alloc_bytes_per_tick.<transport>
+  (tracemalloc: the mean per-tick peak of bytes above the tick's start) and
+  alloc_retained_bytes_per_tick.<transport>;
 - gc_policy_step_us: the CA+eAVA step under the garbage-collector policies default, freeze
   (collect and freeze start-up objects: the loop's policy) and disable;
 - machine: cores, CPU model, Python and package versions.
@@ -95,6 +101,28 @@ def floor_times(ticks: int) -> np.ndarray:
         reg(m, d, q, v2, z)
         ke(m, d, q, s)
         out[k] = (clock() - t0) * 1e-3
+    return out
+
+
+def cycle(ticks: int, floor_us: dict[str, float]) -> dict[str, Any]:
+    """cycle_us.<transport> (the daemon's work per cycle, wire bytes to wire bytes, replayed in
+    process: ``experiments.cycle_bench``), cycle_floor_ratio.<transport> (its p99 over the
+    Pinocchio floor's p99), alloc_bytes_per_tick.<transport> (tracemalloc: mean per-tick peak
+    above the tick's start) and alloc_retained_bytes_per_tick.<transport>."""
+    from daemon import jit
+    from experiments import cycle_bench
+
+    jit.warm_up()
+    states = cycle_bench.record(max(ticks, 1000))
+    out: dict[str, Any] = {"cycle_us": {}, "cycle_floor_ratio": {}, "alloc_bytes_per_tick": {},
+                           "alloc_retained_bytes_per_tick": {}}
+    for t in cycle_bench.TRANSPORTS:
+        x = _pct(cycle_bench.cycle_times(t, states))
+        out["cycle_us"][t] = x
+        out["cycle_floor_ratio"][t] = x["p99"] / floor_us["p99"]
+        alloc = cycle_bench.alloc_per_tick(t, states)
+        out["alloc_bytes_per_tick"][t] = alloc["peak_bytes"]
+        out["alloc_retained_bytes_per_tick"][t] = alloc["retained_bytes"]
     return out
 
 
@@ -200,6 +228,7 @@ def run(ticks: int, quick: bool = False) -> dict[str, Any]:
     all_links = "ca-eava-all-links"  # exp2b: every link adapts
     res["step_us"][all_links] = _pct(step_times("ca-eava", ticks, "exp2b"))
     res["step_floor_ratio"][all_links] = res["step_us"][all_links]["p50"] / res["floor_us"]["p50"]
+    res.update(cycle(ticks, res["floor_us"]))
     res["gc_policy_step_us"] = gc_policies(ticks)
     res["lockstep_speed"] = {"inproc": lockstep_inproc(2.0 if quick else 4.0)}
     if not quick:
@@ -235,6 +264,10 @@ def main(args: argparse.Namespace) -> int:
               f" {res['step_floor_ratio'][c]:8.2f}")
     f = res["floor_us"]
     print(f"{'floor':10s} {f['p50']:8.1f} {f['p99']:8.1f} {f['p999']:9.1f} {f['max']:8.1f}")
+    for k, v in res["cycle_us"].items():
+        print(f"cycle {k:6s}: p50 {v['p50']:.1f} p99 {v['p99']:.1f} p99.9 {v['p999']:.1f} us, "
+              f"{res['cycle_floor_ratio'][k]:.2f} x floor p99, "
+              f"{res['alloc_bytes_per_tick'][k]:.0f} B/tick peak")
     for k, v in res["gc_policy_step_us"].items():
         print(f"gc {k:8s}: CA+eAVA step p50 {v['p50']:.1f} p99 {v['p99']:.1f} "
               f"p99.9 {v['p999']:.1f} max {v['max']:.1f} us")

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from daemon import jit
 from daemon.control.controller import AdaptiveController
 from daemon.control.controller import initial_estimate as initial_pi_hat
 from daemon.control.model import NominalModel
@@ -114,6 +115,7 @@ def run_experiment(
     endpoint = InprocEndpoint(plant, dt_ns=cycle_ms * 1_000_000, cycle_steps=cycle_ms)
     loop = ControlLoop(endpoint, ctrl, experiment_safety(), trace=rec,
                        telemetry=telemetry, on_enter=CmdEntry(exp.task))
+    jit.warm_up()  # every kernel compiled (or loaded from its cache) before the first tick
     show = _progress(sys.stderr) if progress else None
     wall0 = time.perf_counter()
     chunk = 250 if show is not None else n_ticks

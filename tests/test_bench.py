@@ -17,6 +17,11 @@ def test_bench_json_has_the_contract_keys() -> None:
         assert set(d["step_us"][c]) >= {"p50", "p99", "p999"}
         assert d["step_floor_ratio"][c] > 0
     assert d["lockstep_speed"]["inproc"] > 0
+    for t in ("fri", "zenoh", "inproc"):
+        assert set(d["cycle_us"][t]) >= {"p50", "p99", "p999"}
+        assert d["cycle_floor_ratio"][t] > 0
+        assert d["alloc_bytes_per_tick"][t] >= 0
+        assert t in d["alloc_retained_bytes_per_tick"]
     assert isinstance(d["telemetry_us_per_tick"], float)
     assert set(d["fri_codec"]) >= {"decode_msr_us", "encode_cmd_us", "torque_cmd_encode_us"}
     assert all(v > 0 for v in d["fri_codec"].values())

@@ -30,6 +30,8 @@ import math
 
 import numpy as np
 
+from daemon import jit
+from daemon.endpoints import velocity_kernel
 from protocol.robot import DT, N_JOINTS
 
 DEFAULT_CUTOFF_HZ = 100.0  # low-pass cutoff [Hz] (see the module docstring for the trade-off)
@@ -50,6 +52,8 @@ class VelocityEstimator:
         cutoff_hz: float = DEFAULT_CUTOFF_HZ,
         period_s: float = DT,
         max_gap: int = DEFAULT_MAX_GAP,
+        *,
+        compiled: bool | None = None,
     ) -> None:
         if not (math.isfinite(cutoff_hz) and cutoff_hz > 0.0):
             raise ValueError(f"cutoff_hz: must be a finite frequency > 0 [Hz], got {cutoff_hz!r}")
@@ -67,6 +71,11 @@ class VelocityEstimator:
         self._dq = np.zeros(N_JOINTS)
         self._filtering = False  # whether _dq holds a filter state
         self._out = self._frozen(self._dq)
+        self._kstate = np.array([-1, 0], dtype=np.int64)  # the compiled path's seq, filtering
+        self.compiled = jit.ENABLED if compiled is None else bool(compiled)
+        if self.compiled:
+            velocity_kernel.warm_up()
+            self.update = self._update_compiled  # type: ignore[method-assign]
 
     @staticmethod
     def _frozen(a: np.ndarray) -> np.ndarray:
@@ -104,6 +113,7 @@ class VelocityEstimator:
         """Forget every sample: the next estimate is zero."""
         self._seq = None
         self._filtering = False
+        self._kstate[:] = (-1, 0)
         self._dq[:] = 0.0
         self._out = self._frozen(self._dq)
 
@@ -137,3 +147,22 @@ class VelocityEstimator:
         self._q[:] = q
         self._out = self._frozen(self._dq)
         return self._out
+
+    def _update_compiled(self, seq: int, q: np.ndarray) -> np.ndarray:
+        """``update`` by ``velocity_kernel.update``: the same estimate, bit for bit."""
+        if type(q) is not np.ndarray or q.dtype != np.float64 or q.shape != (N_JOINTS,):
+            q = np.array(q, dtype=np.float64)
+            if q.shape != (N_JOINTS,):
+                raise ValueError(f"q: shape {q.shape}, expected ({N_JOINTS},)")
+        r = _update(seq, q, self._q, self._dq, self._kstate, self.period_s, self.alpha,
+                    self.max_gap)
+        if r:
+            if r == 2:
+                self.gaps += 1
+            out = self._dq.copy()  # the JointState's dq: its own read-only array
+            out.setflags(write=False)
+            self._out = out
+        return self._out
+
+
+_update = velocity_kernel.update
