@@ -157,3 +157,26 @@ def test_a_controller_stuck_on_non_finite_torque_stops_even_with_clamp() -> None
     s = loop.run()
     assert s.stopped and "not finite on E1 (joint 3)" in s.reason
     assert s.commanded == 9 and ep.sent[-1].mode == CommandMode.HOLD
+
+
+def test_a_duplicate_while_commanding_repeats_the_last_command_and_holds_nothing() -> None:
+    """A duplicated (or reordered) datagram, or a lockstep re-send, is no HOLD: the robot has its
+    answer. The same command goes out again and the controller's filters take their next sample
+    as if it had not arrived."""
+    ctrl = StubController()
+    ctrl.out = np.full(7, 0.5)
+    ep = ListEndpoint([_state(0), _state(0), _state(1), _state(0), _state(2)])
+    loop = ControlLoop(ep, ctrl)
+    loop.run(max_ticks=5)
+    assert loop.summary.stale == 2 and ctrl.skips == 0 and len(ctrl.times) == 3
+    assert [c.mode for c in ep.sent] == [CommandMode.TORQUE] * 5
+    assert ep.sent[1] is ep.sent[0] and ep.sent[3] is ep.sent[2]
+
+
+def test_a_duplicate_after_a_stop_gets_the_hold() -> None:
+    ctrl = StubController()
+    ctrl.out = TAU_MAX * 1.5
+    ep = ListEndpoint([_state(0), _state(0)])
+    loop = ControlLoop(ep, ctrl, on_limit="stop")
+    loop.run(max_ticks=2, stop_when_stopped=False)
+    assert [c.mode for c in ep.sent] == [CommandMode.HOLD] * 2
