@@ -5,9 +5,9 @@ answers each state as soon as it arrives; ``watchdog_limit`` states missing in a
 (``WatchdogTimeout``). One tick (``tick``), in stages:
 
 1. ``_admit``: the sequence counter and timestamps (``daemon.sequence``); a stale state while
-   commanding (a duplicated or reordered datagram, a lockstep re-send) gets the last TORQUE
-   command again and leaves the controller as it was (the robot held nothing); a stale state
-   otherwise, a clock going backward and a corrupt counter get a HOLD.
+   commanding (a duplicated or reordered datagram, a lockstep re-send) gets the last answer
+   again (the TORQUE command; in shadow mode its HOLD) and leaves the controller as it was (the
+   robot held nothing); a stale state otherwise, a clock going backward and a corrupt counter get a HOLD.
 2. Not commanding (MON, OFF; in shadow mode only OFF) or stopped: a HOLD, the controller reset
    for a clean entry.
 3. ``_gate``: the plausibility gate (``daemon.gate``), the robot's period included (1..100 ms to
@@ -115,7 +115,9 @@ class ControlLoop:
         self._answer_ns = 0
         self._nonfinite_in_row = 0
         self._held_while_active = False  # a HOLD answered a state since the controller's last
-        self._last_torque: TorqueCommand | None = None  # the last answer, if a TORQUE command
+        # the answer of the last commanding tick (TORQUE; in shadow mode its HOLD); None after
+        # any other HOLD (a stop, a state not commanded): what a stale state gets again
+        self._last_answer: TorqueCommand | None = None
         self._applied = np.zeros(N_JOINTS)
         self._zero = np.zeros(N_JOINTS)
         self._work = np.zeros(N_JOINTS)
@@ -141,7 +143,7 @@ class ControlLoop:
     # --- one tick --------------------------------------------------------------------------
 
     def _hold(self, state: JointState | None) -> TorqueCommand:
-        self._last_torque = None
+        self._last_answer = None
         cmd = TorqueCommand(
             seq=self._seq, state_seq=-1 if state is None else state.seq, tau=self._zero,
             mode=CommandMode.HOLD,
@@ -183,10 +185,10 @@ class ControlLoop:
             if self.gate.exhausted:
                 return self._stop(state, self._gate_reason())
             return self._held(state)
-        if failed == "stale" and self._active and self._last_torque is not None:
+        if failed == "stale" and self._active and self._last_answer is not None:
             # a duplicated or reordered datagram (or a lockstep re-send): the robot has its
             # answer, nothing was held; the same command again, the controller untouched
-            return self._last_torque
+            return self._last_answer
         if failed is not None:  # stale outside commanding, or the clock went backward
             self._held_while_active = self._active
             return self._hold(state)
@@ -334,7 +336,7 @@ class ControlLoop:
         if stopped is not None:
             return stopped
         cmd = self._command(state, tau, g, dt, gap * period)
-        self._last_torque = cmd if cmd.mode == CommandMode.TORQUE else None
+        self._last_answer = cmd
         compute_ns = self.clock() - t0
         self.stats.record(compute_ns)
         if self.telemetry is not None:
