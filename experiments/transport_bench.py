@@ -9,6 +9,9 @@ FRI 1.x, with `eava sim` and `eava daemon` as two processes on 127.0.0.1.
   server), worst_late_us (the largest round trip beyond one period; 0 if none), and the counts;
   commanded_s: physics seconds run (the plant steps only once the session commands: a run whose
   box never reached CMD, or stopped early, ends ``seconds`` + 30 s after start, ``timed_out``);
+  stayed_in_cmd: the box, once in CMD, never left it and the run lasted ``seconds``;
+- realtime.fri_exp2b: the same over FRI with experiment 2b (all seven links adapting, the
+  heaviest step), for the box's verdict: ``stayed_in_cmd``;
 - realtime_floor.{udp,zenoh}: the same figures for a bare echo: this process sends a payload of
   the state's size at 1 kHz on the server's clock and another process sends one back at once,
   with no simulation and no controller (``experiments.echo``; UDP: a blocking ``recvfrom`` loop;
@@ -33,6 +36,7 @@ import numpy as np
 
 from experiments.config import load
 from experiments.transport import run_over_transport, wire_args
+from protocol.messages import SessionState
 
 PERIOD_US = 1000.0
 
@@ -43,10 +47,11 @@ def lockstep_speed(transport: str, seconds: float = 4.0) -> float:
     return float(server["t_s"]) / float(server["wall_s"])
 
 
-def realtime(transport: str, seconds: float = 30.0) -> dict[str, Any]:
-    """Run the server in real time for ``seconds`` with the daemon answering; server figures."""
+def realtime(transport: str, seconds: float = 30.0, experiment: str = "exp1") -> dict[str, Any]:
+    """Run the server in real time for ``seconds`` with the daemon answering (``experiment``'s
+    scenario and controller config, CA+eAVA); server figures."""
     work = Path(tempfile.mkdtemp(prefix=f"eava-rt-{transport}-"))
-    src = str(load("exp1").source)
+    src = str(load(experiment).source)
     stats, trace = work / "sim.json", work / "sim.npz"
     sim = [sys.executable, "-m", "experiments.cli", "sim", "--scenario", src, "--duration",
            f"{seconds}", "--stats", str(stats), "--trace", str(trace)]
@@ -78,11 +83,19 @@ def realtime(transport: str, seconds: float = 30.0) -> dict[str, Any]:
                         p.kill()
     st = json.loads(stats.read_text())
     with np.load(trace) as z:
-        rtt_ns = z["rtt_ns"]
+        rtt_ns, states = z["rtt_ns"], z["state"]
     answered = np.flatnonzero(rtt_ns >= 0)
-    window = rtt_ns[int(answered[0]) if answered.size else len(rtt_ns):]
+    start = int(answered[0]) if answered.size else len(rtt_ns)
+    window = rtt_ns[start:]
+    # the box stayed in CMD throughout: once there, never left, for the whole run
+    in_cmd = np.flatnonzero(states == int(SessionState.CMD))
+    stayed = bool(in_cmd.size and not timed_out and st.get("cmd_entries", 1) == 1
+                  and np.all(states[int(in_cmd[0]):] == int(SessionState.CMD))
+                  and float(st.get("t_s") or 0.0) >= seconds - 1e-6)
     return {
         "seconds": seconds,
+        "experiment": experiment,
+        "stayed_in_cmd": stayed,
         **_rtt_figures(np.where(window >= 0, window * 1e-3, np.nan)),
         "cycles": int(len(rtt_ns)),
         "cycles_from_first_answer": int(len(window)),
@@ -222,6 +235,7 @@ def run(res: dict[str, Any], seconds: float = 60.0) -> dict[str, Any]:
     for tr in ("zenoh", "fri"):
         out["lockstep_speed"][tr] = lockstep_speed(tr)
         out["realtime"][tr] = realtime(tr, seconds)
+    out["realtime"]["fri_exp2b"] = realtime("fri", seconds, "exp2b")  # all 7 links adapt
     for tr in ("udp", "zenoh"):
         out["realtime_floor"][tr] = realtime_floor(tr, seconds)
     return out
