@@ -5,6 +5,9 @@
 - ``state_ok``: ``gate.PlausibilityGate.check``'s fast path on [q - hi, -q - (-lo), |dq| - b,
   |tau| - b, |g| - b] <= 0 and |q - q_prev| <= step_rate dt + slack.
 
+- ``within``: whether every |x_i| <= bound_i (NaN fails): the loop's limit check on the
+  controller's torque and on the safety chain's output.
+
 ``bound`` holds the gate's bounds as rows ((2, 7) for position_ok: hi, -lo; (5, 7) for state_ok:
 hi, -lo, dq bound, tau bound, tau bound). Without a previous position (has_prev False) q_prev is
 not read. Vector arguments are typed read-only, any layout (``safety_kernel.readonly_any``).
@@ -51,6 +54,15 @@ def state_ok(q: np.ndarray, dq: np.ndarray, tau: np.ndarray, g: np.ndarray, q_pr
     return True
 
 
+@jit.kernel
+def within(x: np.ndarray, bound: np.ndarray) -> bool:
+    """Whether |x_i| <= bound_i for every i (False for NaN)."""
+    for i in range(x.shape[0]):
+        if not abs(x[i]) <= bound[i]:
+            return False
+    return True
+
+
 _warm = [False]
 
 
@@ -65,6 +77,8 @@ def warm_up() -> None:
     v = readonly_any()
     position_ok(v, v, True, 1e-3, np.zeros((2, 7)), np.zeros(7), 1e-3)
     state_ok(v, v, v, v, v, True, 1e-3, np.zeros((5, 7)), np.zeros(7), 1e-3)
+    within(v, v)
+    within.disable_compile()  # type: ignore[attr-defined]
     position_ok.disable_compile()  # type: ignore[attr-defined]
     state_ok.disable_compile()  # type: ignore[attr-defined]
     _warm[0] = True

@@ -47,13 +47,15 @@ from daemon.diagnostics import telemetry_record
 from daemon.endpoints import Endpoint
 from daemon.errors import LifecycleError, LoopError, WatchdogTimeout
 from daemon.gate import PlausibilityGate
+from daemon.gate_kernel import warm_up as _warm_gate_kernels
+from daemon.gate_kernel import within as _within
 from daemon.lifecycle import FlightRecorder, Lifecycle
 from daemon.loop_summary import LoopSummary
 from daemon.safety import SafetyChain
 from daemon.sequence import SequenceCheck
 from daemon.timing import TickStats
 from daemon.trace import TraceRecorder
-from protocol.messages import CommandMode, JointState, SessionState, TorqueCommand
+from protocol.messages import CommandMode, JointState, SessionState, TorqueCommand, trusted
 from protocol.robot import JOINT_NAMES, N_JOINTS, limits
 
 ON_LIMIT = ("stop", "clamp")
@@ -106,6 +108,7 @@ class ControlLoop:
         self.sequence = SequenceCheck(self.summary, self.gate, round(max_step_s * 1e9),
                                       MAX_BRIDGED_CYCLES)
         self._tau_max = np.asarray(limits().tau_max)
+        _warm_gate_kernels()  # the limit checks' kernel loaded before the first state
         self._seq = 0
         self.lifecycle = Lifecycle()  # unconfigured -> inactive (states read, zero torque)
         self.lifecycle.configure()
@@ -248,12 +251,13 @@ class ControlLoop:
                       ) -> TorqueCommand | None:
         """The controller's raw torque against the robot's limits: the stop (a HOLD) when the
         policy says so, else None (the safety chain clamps). A non-finite torque is no limit."""
-        s, w = self.summary, self._work
-        np.abs(tau, out=w)
-        w -= self._tau_max
-        if w.max() <= 0.0:  # False for NaN too (max propagates it)
+        s = self.summary
+        if _within(tau, self._tau_max):  # False for NaN too
             self._nonfinite_in_row = 0
             return None
+        w = self._work
+        np.abs(tau, out=w)
+        w -= self._tau_max
         bad = ~np.isfinite(tau)
         if bad.any():  # a broken controller (NaN does not clamp)
             self._nonfinite_in_row += 1
@@ -290,8 +294,14 @@ class ControlLoop:
             s.shadowed += 1
             cmd = self._hold(state)
         else:
-            cmd = TorqueCommand(seq=self._seq, state_seq=state.seq, tau=safe,
-                                mode=CommandMode.TORQUE)
+            if _within(safe, self._tau_max):  # the chain's contract: finite, within the limits
+                out = safe.copy()  # the chain's buffer is reused: the command keeps a copy
+                out.flags.writeable = False
+                cmd = trusted(TorqueCommand, seq=self._seq, state_seq=state.seq, tau=out,
+                              mode=CommandMode.TORQUE)
+            else:  # unreachable by that contract: the constructor's checks raise
+                cmd = TorqueCommand(seq=self._seq, state_seq=state.seq, tau=safe,
+                                    mode=CommandMode.TORQUE)
             self._seq += 1
             s.commanded += 1
         self.flight.record(state, cmd)

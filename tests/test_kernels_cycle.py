@@ -175,6 +175,21 @@ def _fri_commands(compiled: bool, datagrams: list[bytes]) -> list[bytes]:
     return out
 
 
+@given(x=_vec(500.0), bound=_vec(300.0))
+def test_the_loops_limit_check_compiled_matches_numpy(x: np.ndarray, bound: np.ndarray) -> None:
+    """gate_kernel.within, the loop's check of the controller's torque and of the chain's
+    output, against max(|x| - bound) <= 0 (False for NaN: max propagates it)."""
+    from daemon.gate_kernel import within
+
+    bound = np.abs(bound)
+    ref = bool(np.max(np.abs(x) - bound) <= 0.0) if np.isfinite(bound).all() else bool(
+        np.all(np.abs(x) <= bound))
+    assert within(x, bound) == ref
+    ro = x.copy()
+    ro.flags.writeable = False
+    assert within(ro[::-1][::-1], bound) == ref  # read-only, any layout: no new compilation
+
+
 def test_a_whole_exp1_fri_run_answers_the_same_bytes_compiled_or_not() -> None:
     from experiments.cycle_bench import fri_datagrams, record
 
