@@ -7,7 +7,8 @@ answers each state as soon as it arrives; ``watchdog_limit`` states missing in a
 1. ``_admit``: the sequence counter and timestamps (``daemon.sequence``); a stale state while
    commanding (a duplicated or reordered datagram, a lockstep re-send) gets the last answer
    again (the TORQUE command; in shadow mode its HOLD) and leaves the controller as it was (the
-   robot held nothing); a stale state otherwise, a clock going backward and a corrupt counter get a HOLD.
+   robot held nothing); a stale state otherwise, a clock going backward and a corrupt counter
+   get a HOLD.
 2. Not commanding (MON, OFF; in shadow mode only OFF) or stopped: a HOLD, the controller reset
    for a clean entry.
 3. ``_gate``: the plausibility gate (``daemon.gate``), the robot's period included (1..100 ms to
