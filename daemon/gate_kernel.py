@@ -10,15 +10,16 @@
 
 ``bound`` holds the gate's bounds as rows ((2, 7) for position_ok: hi, -lo; (5, 7) for state_ok:
 hi, -lo, dq bound, tau bound, tau bound). Without a previous position (has_prev False) q_prev is
-not read. Vector arguments are typed read-only, any layout (``safety_kernel.readonly_any``).
+not read. Vector arguments are typed read-only, any layout (``jit.readonly_any``).
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from daemon import jit
-from daemon.safety_kernel import readonly_any
 
 
 @jit.kernel
@@ -63,22 +64,11 @@ def within(x: np.ndarray, bound: np.ndarray) -> bool:
     return True
 
 
-_warm = [False]
-
-
-@jit.on_warm_up
-def warm_up() -> None:
-    """Compile (or load) the kernels for read-only vectors of any layout, once, then let
-    them compile nothing more: every float64 vector converts to that type, so a new
-    specialization can never be compiled inside the loop. The compiled classes call it
-    when they are built."""
-    if _warm[0] or not jit.ENABLED:
-        return
-    v = readonly_any()
+@jit.warm_once
+def warm_up() -> tuple[Any, ...]:
+    """The checks for read-only vectors of any layout."""
+    v = jit.readonly_any()
     position_ok(v, v, True, 1e-3, np.zeros((2, 7)), np.zeros(7), 1e-3)
     state_ok(v, v, v, v, v, True, 1e-3, np.zeros((5, 7)), np.zeros(7), 1e-3)
     within(v, v)
-    within.disable_compile()  # type: ignore[attr-defined]
-    position_ok.disable_compile()  # type: ignore[attr-defined]
-    state_ok.disable_compile()  # type: ignore[attr-defined]
-    _warm[0] = True
+    return position_ok, state_ok, within

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any, TypeVar
 
 ENABLED = os.environ.get("EAVA_NO_JIT", "") not in ("1", "true", "yes")
@@ -42,6 +42,34 @@ def on_warm_up(fn: Callable[[], None]) -> Callable[[], None]:
     path's argument types)."""
     _WARM_UPS.append(fn)
     return fn
+
+
+def warm_once(run: Callable[[], Iterable[Any]]) -> Callable[[], None]:
+    """A module's warm-up, registered: ``run()`` calls the module's kernels with the hot path's
+    types (vectors as ``readonly_any()``) and returns them; then they compile nothing more
+    (every float64 vector converts to that type, so no call in the loop compiles). Once per
+    process, nothing when not ``ENABLED``; the compiled classes also call it when built."""
+    done = [False]
+
+    def warm() -> None:
+        if done[0] or not ENABLED:
+            return
+        for k in run():
+            k.disable_compile()
+        done[0] = True
+
+    warm.__doc__ = run.__doc__
+    return on_warm_up(warm)
+
+
+def readonly_any(n: int = 7) -> Any:
+    """A read-only, non-contiguous float64 (n,) zero vector: the type the vector kernels are
+    compiled for, to which every float64 vector converts."""
+    import numpy as np
+
+    a = np.zeros(2 * n)[::2]
+    a.setflags(write=False)
+    return a
 
 
 def warm_up() -> float:

@@ -18,6 +18,7 @@ dispatcher compiles nothing after the warm-up: any float64 vector then converts,
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -110,27 +111,10 @@ def unpack(r: int) -> tuple[int, int, int, int]:
     return r & 0xF, (r >> 4) & 0xF, (r >> 8) & 0xF, (r >> 12) & 0xF
 
 
-def readonly_any(n: int = 7) -> np.ndarray:
-    """A read-only, non-contiguous float64 (n,) zero vector: the type the kernels are compiled
-    for, to which every float64 vector converts."""
-    a = np.zeros(2 * n)[::2]
-    a.setflags(write=False)
-    return a
-
-
-_warm = [False]
-
-
-@jit.on_warm_up
-def warm_up() -> None:
-    """Compile (or load) the kernels for read-only vectors of any layout, once, then let
-    them compile nothing more: every float64 vector converts to that type, so a new
-    specialization can never be compiled inside the loop. The compiled classes call it
-    when they are built."""
-    if _warm[0] or not jit.ENABLED:
-        return
-    v = readonly_any()
+@jit.warm_once
+def warm_up() -> tuple[Any, ...]:
+    """The chain for read-only vectors of any layout."""
+    v = jit.readonly_any()
     params = np.zeros((len(PARAMS), 7))
     chain(v, v, v, v, 1e-3, params, np.zeros(7), np.zeros(7))
-    chain.disable_compile()  # type: ignore[attr-defined]
-    _warm[0] = True
+    return (chain,)

@@ -19,6 +19,7 @@ Pinocchio; the regressors come in as arrays.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -379,8 +380,8 @@ KERNELS = (blend_reference, filter_sample_states, filter_fold, prediction, sym_e
            front, back)
 
 
-@jit.on_warm_up
-def _warm_up() -> None:
+@jit.warm_once
+def _warm_up() -> tuple[Any, ...]:
     """Every kernel once with the hot path's types (C-contiguous float64, inputs read-only,
     outputs writable, Python float/bool), then no more compiling: a writable input converts to
     the read-only signature, so no call of the loop compiles."""
@@ -410,5 +411,4 @@ def _warm_up() -> None:
           v, v, v, sig, joints, False, False, 0.0, 0.3, 1e-3, 0.0, 5.0, fresh, np.zeros((3, n)))
     back(y_r, y_r, pi, np.zeros(70), np.empty(70), y_r, fresh, 0.05, 20.0, True, F.copy(),
          links, lmap, phi_inv, 0.0, 0.9, 0.1, np.zeros(1), False)
-    for k in KERNELS:
-        k.disable_compile()  # type: ignore[union-attr]
+    return KERNELS

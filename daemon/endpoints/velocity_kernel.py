@@ -9,10 +9,11 @@ sequence gap (the caller counts it).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from daemon import jit
-from daemon.safety_kernel import readonly_any
 
 
 @jit.kernel
@@ -54,19 +55,11 @@ def update(seq: int, q: np.ndarray, q_last: np.ndarray, dq: np.ndarray, state: n
     return result
 
 
-_warm = [False]
-
-
-@jit.on_warm_up
-def warm_up() -> None:
-    """Compile (or load) the kernels for read-only vectors of any layout, once, then let
-    them compile nothing more: every float64 vector converts to that type, so a new
-    specialization can never be compiled inside the loop. The compiled classes call it
-    when they are built."""
-    if _warm[0] or not jit.ENABLED:
-        return
+@jit.warm_once
+def warm_up() -> tuple[Any, ...]:
+    """The estimator for read-only vectors of any layout, through its first-sample, step and
+    repeat branches."""
     q_last, dq, state = np.zeros(7), np.zeros(7), np.array([-1, 0], dtype=np.int64)
     for seq in (0, 1, 3, 3):
-        update(seq, readonly_any(), q_last, dq, state, 1e-3, 0.5, 20)
-    update.disable_compile()  # type: ignore[attr-defined]
-    _warm[0] = True
+        update(seq, jit.readonly_any(), q_last, dq, state, 1e-3, 0.5, 20)
+    return (update,)
