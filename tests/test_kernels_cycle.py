@@ -215,3 +215,24 @@ def test_eava_no_jit_runs_the_references() -> None:
                        timeout=120)
     assert p.returncode == 0, p.stderr[-2000:]
     assert p.stdout.strip() == "ok"
+
+
+def test_after_the_warm_up_no_kernel_compiles_and_a_run_adds_no_specialization() -> None:
+    """jit.warm_up() leaves every kernel of every kernel module loaded and closed to compiling;
+    a whole closed-loop run (controller, gate, chain, loop checks) then adds no signature."""
+    import importlib
+
+    import numba
+
+    from experiments.config import load
+    from experiments.runner import run_experiment
+
+    jit.warm_up()
+    kernels = [k for m in jit.KERNEL_MODULES for k in vars(importlib.import_module(m)).values()
+               if isinstance(k, numba.core.registry.CPUDispatcher)]
+    assert len(kernels) >= 12
+    assert all(not k._can_compile for k in kernels), [k.__name__ for k in kernels
+                                                      if k._can_compile]
+    before = {k.__name__: len(k.signatures) for k in kernels}
+    run_experiment(load("exp1"), "ca-eava", duration=0.3, progress=False)
+    assert {k.__name__: len(k.signatures) for k in kernels} == before
