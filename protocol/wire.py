@@ -80,11 +80,17 @@ def _enc_vec(a: np.ndarray) -> bytes:
     return a.astype(_F8, copy=False).tobytes()
 
 
+def _pack_small(obj: dict[str, Any]) -> bytes:
+    """msgpack bytes of a message of a few hundred bytes: a packer with a 1 kB buffer (it grows
+    if needed); ``msgpack.packb``'s default packer reserves 256 kB per call."""
+    return msgpack.Packer(buf_size=1024).pack(obj)  # type: ignore[no-any-return]
+
+
 def encode_state(state: JointState) -> bytes:
     """JointState → msgpack bytes. ValueError naming the field if seq or t_ns is not an int64."""
     if not isinstance(state, JointState):
         raise TypeError(f"encode_state: expected JointState, got {type(state).__name__}")
-    return msgpack.packb(
+    return _pack_small(
         {
             "v": MESSAGE_VERSION,
             "type": STATE_TAG,
@@ -105,7 +111,7 @@ def encode_command(command: TorqueCommand) -> bytes:
     """TorqueCommand → msgpack bytes. ValueError naming the field if a counter is not an int64."""
     if not isinstance(command, TorqueCommand):
         raise TypeError(f"encode_command: expected TorqueCommand, got {type(command).__name__}")
-    return msgpack.packb(
+    return _pack_small(
         {
             "v": MESSAGE_VERSION,
             "type": COMMAND_TAG,
