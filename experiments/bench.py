@@ -114,15 +114,67 @@ def cycle(ticks: int, floor_us: dict[str, float]) -> dict[str, Any]:
 
     jit.warm_up()
     states = cycle_bench.record(max(ticks, 1000))
-    out: dict[str, Any] = {"cycle_us": {}, "cycle_floor_ratio": {}, "alloc_bytes_per_tick": {},
-                           "alloc_retained_bytes_per_tick": {}}
+    out: dict[str, Any] = {"cycle_us": {}, "cycle_floor_ratio": {}, "cycle_floor_ratio_p50": {},
+                           "alloc_bytes_per_tick": {}, "alloc_retained_bytes_per_tick": {}}
     for t in cycle_bench.TRANSPORTS:
         x = _pct(cycle_bench.cycle_times(t, states))
         out["cycle_us"][t] = x
         out["cycle_floor_ratio"][t] = x["p99"] / floor_us["p99"]
+        out["cycle_floor_ratio_p50"][t] = x["p50"] / floor_us["p50"]
         alloc = cycle_bench.alloc_per_tick(t, states)
         out["alloc_bytes_per_tick"][t] = alloc["peak_bytes"]
         out["alloc_retained_bytes_per_tick"][t] = alloc["retained_bytes"]
+    return out
+
+
+# the figures the bench is held to (issue 13), as (name, key path, "<=" | ">=", bound); a bound
+# given as a key path and a factor is that figure of the same run times the factor
+TARGETS: tuple[tuple[str, str, str, Any], ...] = (
+    ("step_floor_ratio.ca-eava", "step_floor_ratio.ca-eava", "<=", 2.0),
+    ("step_floor_ratio.ca-eava-all-links", "step_floor_ratio.ca-eava-all-links", "<=", 2.0),
+    ("cycle_floor_ratio.fri", "cycle_floor_ratio.fri", "<=", 2.5),
+    ("lockstep_speed.inproc", "lockstep_speed.inproc", ">=", 8.0),
+    ("lockstep_speed.fri", "lockstep_speed.fri", ">=", 2.0),
+    ("lockstep_speed.zenoh", "lockstep_speed.zenoh", ">=", 2.0),
+    ("realtime.fri.rtt_p99_us", "realtime.fri.rtt_p99_us", "<=",
+     ("realtime_floor.udp.rtt_p99_us", 2.0)),
+    ("realtime.zenoh.rtt_p99_us", "realtime.zenoh.rtt_p99_us", "<=",
+     ("realtime_floor.zenoh.rtt_p99_us", 1.5)),
+)
+
+
+def _get(res: dict[str, Any], path: str) -> Any:
+    node: Any = res
+    for part in path.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return None
+        node = node[part]
+    return node
+
+
+def targets(res: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Each target against this run's figures: {value, bound, met} (met None when a figure is
+    missing, e.g. ``--quick`` runs no transport); plus the FRI in-time fraction (>= 99.95 % when
+    the bare UDP echo made >= 99.99 %, else not applicable) and exp2b over FRI staying in CMD."""
+    out: dict[str, dict[str, Any]] = {}
+    for name, path, op, bound in TARGETS:
+        value = _get(res, path)
+        if isinstance(bound, tuple):
+            ref = _get(res, bound[0])
+            bound = None if ref is None else ref * bound[1]
+        met = None if value is None or bound is None else (
+            value <= bound if op == "<=" else value >= bound)
+        out[name] = {"value": value, "bound": bound, "op": op, "met": met}
+    fri_in, udp_in = (_get(res, "realtime.fri.in_time_fraction"),
+                      _get(res, "realtime_floor.udp.in_time_fraction"))
+    applies = udp_in is not None and udp_in >= 0.9999
+    out["realtime.fri.in_time_fraction"] = {
+        "value": fri_in, "bound": 0.9995, "op": ">=",
+        "met": None if fri_in is None or not applies else fri_in >= 0.9995,
+        "floor_udp_in_time_fraction": udp_in}
+    stayed = _get(res, "realtime.fri_exp2b.stayed_in_cmd")
+    out["realtime.fri_exp2b.stayed_in_cmd"] = {"value": stayed, "bound": True, "op": "==",
+                                               "met": stayed}
     return out
 
 
@@ -245,6 +297,7 @@ def run(ticks: int, quick: bool = False) -> dict[str, Any]:
     res["telemetry_us_per_tick"] = tel["save"]["mean_us"]
     res["telemetry_us_per_tick_off"] = tel["off"]["mean_us"]
     res["machine"] = machine()
+    res["targets"] = targets(res)
     if not gc_was:
         gc.disable()
     return res
@@ -280,6 +333,11 @@ def main(args: argparse.Namespace) -> int:
     print("fri codec: " + ", ".join(f"{k[:-3]} {v:.2f} us" for k, v in res["fri_codec"].items()))
     print(f"telemetry push: {res['telemetry_us_per_tick_off']:.2f} us (off), "
           f"{res['telemetry_us_per_tick']:.2f} us (save)")
+    for k, v in res["targets"].items():
+        verdict = {True: "met", False: "MISSED", None: "n/a"}[v["met"]]
+        bound = v["bound"] if not isinstance(v["bound"], float) else round(v["bound"], 4)
+        value = v["value"] if not isinstance(v["value"], float) else round(v["value"], 4)
+        print(f"target {k}: {value} {v['op']} {bound}: {verdict}")
     return 0
 
 

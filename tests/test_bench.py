@@ -16,16 +16,44 @@ def test_bench_json_has_the_contract_keys() -> None:
     for c in ("ca", "ava", "ca-ava", "ca-eava"):
         assert set(d["step_us"][c]) >= {"p50", "p99", "p999"}
         assert d["step_floor_ratio"][c] > 0
+    assert d["step_floor_ratio"]["ca-eava-all-links"] > 0
     assert d["lockstep_speed"]["inproc"] > 0
     for t in ("fri", "zenoh", "inproc"):
         assert set(d["cycle_us"][t]) >= {"p50", "p99", "p999"}
-        assert d["cycle_floor_ratio"][t] > 0
+        assert d["cycle_floor_ratio"][t] > 0 and d["cycle_floor_ratio_p50"][t] > 0
         assert d["alloc_bytes_per_tick"][t] >= 0
         assert t in d["alloc_retained_bytes_per_tick"]
     assert isinstance(d["telemetry_us_per_tick"], float)
     assert set(d["fri_codec"]) >= {"decode_msr_us", "encode_cmd_us", "torque_cmd_encode_us"}
     assert all(v > 0 for v in d["fri_codec"].values())
     assert d["machine"]["cores"] >= 1 and "python" in d["machine"]
+    # every target judged; --quick runs no transport: those are n/a, never a verdict
+    assert {"step_floor_ratio.ca-eava", "cycle_floor_ratio.fri", "lockstep_speed.fri",
+            "realtime.fri.in_time_fraction", "realtime.fri_exp2b.stayed_in_cmd"} <= set(
+                d["targets"])
+    assert d["targets"]["step_floor_ratio.ca-eava"]["met"] in (True, False)
+    assert d["targets"]["lockstep_speed.fri"]["met"] is None
+
+
+def test_targets_are_judged_against_the_same_runs_figures() -> None:
+    from experiments.bench import targets
+
+    res = {"step_floor_ratio": {"ca-eava": 1.9, "ca-eava-all-links": 2.4},
+           "lockstep_speed": {"inproc": 9.0, "fri": 1.5},
+           "realtime": {"fri": {"rtt_p99_us": 250.0, "in_time_fraction": 0.9990},
+                        "fri_exp2b": {"stayed_in_cmd": True}},
+           "realtime_floor": {"udp": {"rtt_p99_us": 100.0, "in_time_fraction": 0.99995}}}
+    t = targets(res)
+    assert t["step_floor_ratio.ca-eava"]["met"] is True
+    assert t["step_floor_ratio.ca-eava-all-links"]["met"] is False
+    assert t["lockstep_speed.inproc"]["met"] is True and t["lockstep_speed.fri"]["met"] is False
+    assert t["lockstep_speed.zenoh"]["met"] is None  # not measured
+    assert t["realtime.fri.rtt_p99_us"]["bound"] == 200.0  # 2 x this run's UDP echo p99
+    assert t["realtime.fri.rtt_p99_us"]["met"] is False
+    assert t["realtime.fri.in_time_fraction"]["met"] is False  # the floor made >= 99.99 %
+    res["realtime_floor"]["udp"]["in_time_fraction"] = 0.999
+    assert targets(res)["realtime.fri.in_time_fraction"]["met"] is None  # not applicable
+    assert t["realtime.fri_exp2b.stayed_in_cmd"]["met"] is True
 
 
 def test_realtime_floor_echoes_over_udp_and_zenoh() -> None:
