@@ -8,7 +8,9 @@ gain K = k I: three kernel calls around the step's four Pinocchio calls.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from collections.abc import Callable
+from functools import partial
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
@@ -151,15 +153,44 @@ class CompiledNaturalAdaptation(NaturalAdaptation):
                                self._lmap, kn.PHI_INV, self.pi_hat)
 
 
+def _bind(self: AdaptiveController) -> tuple[Callable[..., float], Callable[..., float]]:
+    """``kernels.front_bound`` and ``back_bound`` with the arguments that live as long as the
+    components (made anew by ``reset``) bound once; back's by its compiled entry point, since all
+    its arguments are the step's own arrays (front's take the caller's q, dq, tau and the
+    trajectory's arrays, which the dispatcher checks)."""
+    cfg = self.cfg
+    filt: CompiledFilteredRegressor = self.filtered  # type: ignore[assignment]
+    blending: CompiledBlending = self.blending  # type: ignore[assignment]
+    adaptation: CompiledNaturalAdaptation = self.adaptation  # type: ignore[assignment]
+    front = partial(kn.front_bound, filt.W, filt.prev, adaptation.pi_hat, cfg.Q, self._q_identity,
+                    cfg.y_bar, blending.joints, blending.saturated, blending.constant,
+                    blending._psi_star, blending.T_psi, blending.sigma_floor, self._half_k,
+                    self._pin_in)
+    back = partial(_entry_point(kn.back_bound), adaptation.pi_hat, filt.W, self._kappa_f,
+                   self._two_k, self._active, adaptation.F, adaptation.link_ids, kn.PHI_INV,
+                   blending._psi_star, blending.constant)
+    self._bound = front, back
+    return front, back
+
+
+def _entry_point(kernel: Any) -> Callable[..., Any]:
+    """The compiled function of a kernel with one signature (no type dispatch: its caller
+    guarantees the types the warm-up compiled), else the kernel itself."""
+    sigs = getattr(kernel, "signatures", ())
+    if len(sigs) != 1:
+        return kernel  # type: ignore[no-any-return]
+    return kernel.overloads[sigs[0]].entry_point  # type: ignore[no-any-return]
+
+
 def fused_step(
     self: AdaptiveController, t: float, q: np.ndarray, dq: np.ndarray,
     tau_applied: np.ndarray | None = None, dt: float | None = None,
 ) -> np.ndarray:
     """``AdaptiveController.step`` with K = k I on the compiled components: the filter's sample
-    (kernel, Pinocchio), ``kernels.front``, the law's three Pinocchio calls, ``kernels.back``."""
-    cfg = self.cfg
+    (kernel, Pinocchio), ``kernels.front_bound``, the law's three Pinocchio calls,
+    ``kernels.back_bound``."""
     if dt is None:
-        dt = cfg.dt
+        dt = self.cfg.dt
     filt: CompiledFilteredRegressor = self.filtered  # type: ignore[assignment]
     blending: CompiledBlending = self.blending  # type: ignore[assignment]
     adaptation: CompiledNaturalAdaptation = self.adaptation  # type: ignore[assignment]
@@ -170,32 +201,35 @@ def fused_step(
     active = self._active
     if active and dt != adaptation.dt:
         adaptation.set_dt(dt)
+    bound = self._bound
+    front, back = bound if bound is not None else _bind(self)
+    reg, m, d = pin.computeJointTorqueRegressor, self._model, self._data
     sample = filt.has_prev
-    if sample:
-        yk1, yk2 = filt.sample(q, dq)
+    if sample:  # the filter's sample over the last span (CompiledFilteredRegressor.sample)
+        z = filt.zv
+        kn.filter_sample_states(q, dq, filt.q_prev, filt.dq_prev, filt.dt, filt.nodes,
+                                filt.two, filt.z)
+        if filt.two:
+            yk1, yk2 = reg(m, d, z[0], z[1], z[2]), reg(m, d, z[3], z[4], z[5])
+        else:
+            yk1 = yk2 = reg(m, d, filt.q_prev, filt.dq_prev, z[2])
     else:
         yk1 = yk2 = self._no_sample
     q_d, dq_d, ddq_d = self.trajectory(t)
     fresh = np.empty((9, 7))
-    pin_in = self._pin_in
-    pi_hat = adaptation.pi_hat
-    psi = kn.front(
-        filt.W, yk1, yk2, sample, filt.two, filt.y,
-        self._tau_prev if tau_applied is None else tau_applied, filt.alpha, filt.one_minus_alpha,
-        q, dq, filt.prev, pi_hat, cfg.Q, self._q_identity, cfg.y_bar, q_d, dq_d, ddq_d,
-        blending.sigma, blending.joints, blending.saturated, blending.constant,
-        blending._psi_star[0], blending.T_psi, blending.dt, blending.sigma_floor, self._half_k,
-        fresh, pin_in)
+    psi = front(yk1, yk2, sample, filt.two, filt.y,
+                self._tau_prev if tau_applied is None else tau_applied, filt.alpha,
+                filt.one_minus_alpha, q, dq, q_d, dq_d, ddq_d, blending.sigma, blending.dt,
+                fresh)
     filt.has_prev = True
-    tau, s, E, E_star, _, _, sigma, y_tilde, y = fresh
-    reg, m, d = pin.computeJointTorqueRegressor, self._model, self._data
     y1 = reg(m, d, q, self._v1, self._half_acc)
     y2 = reg(m, d, q, self._v2, _ZERO)
-    ke = pin.computeKineticEnergyRegressor(m, d, q, s) if active else self._no_ke
+    ke = pin.computeKineticEnergyRegressor(m, d, q, fresh[1]) if active else self._no_ke
     pi_copy = np.empty(70)
-    d_m = kn.back(y1, y2, ke, pi_hat, pi_copy, filt.W, fresh, self._kappa_f, self._two_k, active,
-                  adaptation.F, adaptation.link_ids, adaptation._lmap, kn.PHI_INV, psi,
-                  blending.beta, blending._one_minus_beta, blending._psi_star, blending.constant)
+    d_m = back(y1, y2, ke, pi_copy, fresh, adaptation._lmap, psi, blending.beta,
+               blending._one_minus_beta)
+    tau, s, E, E_star = fresh[0], fresh[1], fresh[2], fresh[3]
+    sigma, y_tilde, y = fresh[6], fresh[7], fresh[8]
     filt.y = y
     if not blending.constant:
         blending.sigma, blending.E, blending.E_star = sigma, E, E_star

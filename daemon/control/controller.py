@@ -109,6 +109,7 @@ class AdaptiveController:
         self.filtered = filtered_cls(self.regressors, cfg.T_filter, cfg.dt, substep=cfg.dt)
         self.nominal.set_parameters(self.adaptation.pi_hat)
         self._tau_prev = np.zeros(N_JOINTS)
+        self._bound = None  # the compiled step's kernels bound to these components (compiled.py)
 
     def skip_filter_sample(self) -> None:
         """The next tick takes no W/y sample over its span (the robot held the arm meanwhile,

@@ -368,6 +368,25 @@ def back(y1, y2, ke, pi_hat, pi_copy, W, fresh, kappa, two_k, active, F, links, 
     return d_m
 
 
+@jit.kernel
+def front_bound(W, prev, pi_hat, Q, q_identity, y_bar, joints, saturated, constant, psi_star,
+                T_psi, floor, half_k, pin_in, yk1, yk2, sample, two, y_prev, tau_prev, alpha,
+                one_minus_alpha, q, dq, q_d, dq_d, ddq_d, sigma, dt, fresh):  # noqa: N803
+    """``front`` with the arguments that live as long as the controller's components first (so
+    that a ``functools.partial`` binds them once per reset) and psi* read from its array."""
+    return front(W, yk1, yk2, sample, two, y_prev, tau_prev, alpha, one_minus_alpha, q, dq, prev,
+                 pi_hat, Q, q_identity, y_bar, q_d, dq_d, ddq_d, sigma, joints, saturated,
+                 constant, psi_star[0], T_psi, dt, floor, half_k, fresh, pin_in)
+
+
+@jit.kernel
+def back_bound(pi_hat, W, kappa, two_k, active, F, links, phi_inv, psi_star, constant,
+               y1, y2, ke, pi_copy, fresh, lmap, psi, beta, one_minus_beta):  # noqa: N803
+    """``back`` with the component-lifetime arguments first (as ``front_bound``)."""
+    return back(y1, y2, ke, pi_hat, pi_copy, W, fresh, kappa, two_k, active, F, links, lmap,
+                phi_inv, psi, beta, one_minus_beta, psi_star, constant)
+
+
 def _ro(a: np.ndarray) -> np.ndarray:
     """A read-only copy: inputs are warmed up read-only, so that writable arrays convert to the
     compiled signature (compilation is disabled after the warm-up)."""
@@ -377,7 +396,7 @@ def _ro(a: np.ndarray) -> np.ndarray:
 
 
 KERNELS = (blend_reference, filter_sample_states, filter_fold, prediction, sym_eig4, natural_step,
-           front, back)
+           front, back, front_bound, back_bound)
 
 
 @jit.warm_once
@@ -411,4 +430,9 @@ def _warm_up() -> tuple[Any, ...]:
           v, v, v, sig, joints, False, False, 0.0, 0.3, 1e-3, 0.0, 5.0, fresh, np.zeros((3, n)))
     back(y_r, y_r, pi, np.zeros(70), np.empty(70), y_r, fresh, 0.05, 20.0, True, F.copy(),
          links, lmap, phi_inv, 0.0, 0.9, 0.1, np.zeros(1), False)
+    front_bound(W, np.zeros((2, n)), pi, v, True, 1.0, joints, False, False, np.zeros(1), 0.3,
+                0.0, 5.0, np.zeros((3, n)), y_r, y_r, True, False, v, v, 0.9, 0.1, v, v, v, v, v,
+                sig, 1e-3, fresh)
+    back_bound(np.zeros(70), y_r, 0.05, 20.0, True, F.copy(), links, phi_inv, np.zeros(1), False,
+               y_r, y_r, pi, np.empty(70), fresh, lmap, 0.0, 0.9, 0.1)
     return KERNELS
