@@ -3,7 +3,8 @@ FRI 1.x, with `eava sim` and `eava daemon` as two processes on 127.0.0.1.
 
 - lockstep_speed.<transport>: simulated seconds per wall second of the server's cycle loop in
   lockstep (experiment 1, CA+eAVA), process start-up excluded;
-- realtime.<transport>: the server at 1 kHz on absolute deadlines for ``seconds``:
+- realtime.<transport>: the server at 1 kHz on absolute deadlines for ``seconds``, the daemon
+  on the experiment's task with a 1 s approach (so that a fall-back to MON re-enters):
   in_time_fraction (cycles answered before the next cycle, counted from the first answer),
   rtt_p50_us / rtt_p99_us / rtt_max_us (state sent -> answering command received, at the
   server), worst_late_us (the largest round trip beyond one period; 0 if none), and the counts;
@@ -39,6 +40,7 @@ from experiments.transport import run_over_transport, wire_args
 from protocol.messages import SessionState
 
 PERIOD_US = 1000.0
+REENTRY_APPROACH_S = 1.0  # the real-time runs' task approach [s] (see ``realtime``)
 
 
 def lockstep_speed(transport: str, seconds: float = 4.0) -> float:
@@ -52,11 +54,18 @@ def realtime(transport: str, seconds: float = 30.0, experiment: str = "exp1") ->
     scenario and controller config, CA+eAVA); server figures."""
     work = Path(tempfile.mkdtemp(prefix=f"eava-rt-{transport}-"))
     src = str(load(experiment).source)
+    # The daemon's task with a 1 s approach, as a user sets it up for a real robot: a box that
+    # falls back to MON and comes back re-enters from where it holds the arm (the start guard
+    # refuses that entry without an approach, which would end the run's commanding).
+    raw = json.loads(Path(src).read_text())
+    raw["task"]["approach"] = {"duration_s": REENTRY_APPROACH_S}
+    daemon_cfg = work / f"{experiment}-approach.json"
+    daemon_cfg.write_text(json.dumps(raw))
     stats, trace = work / "sim.json", work / "sim.npz"
     sim = [sys.executable, "-m", "experiments.cli", "sim", "--scenario", src, "--duration",
            f"{seconds}", "--stats", str(stats), "--trace", str(trace)]
     dmn = [sys.executable, "-m", "experiments.cli", "daemon", "--controller", "ca-eava",
-           "--config", src, "--duration", f"{seconds + 60}", "--on-leave-cmd", "wait",
+           "--config", str(daemon_cfg), "--duration", f"{seconds + 60}", "--on-leave-cmd", "wait",
            "--watchdog", "0.5", "--summary", str(work / "daemon.json")]
     sim_wire, d_wire = wire_args(transport)
     sim += sim_wire

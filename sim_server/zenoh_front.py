@@ -4,7 +4,8 @@ One zenoh session per process (peer mode, listening on ``keys.SERVER_ENDPOINT`` 
 otherwise, multicast scouting off), opened by ``open_session``. Keys (``protocol.keys``):
 
 - ``state_key(robot)``: one encoded JointState per cycle (``protocol.wire``); ``seq`` is a
-  monotone integer (not wrapped), ``t_ns`` the plant time (tick * 1e6 ns), q and dq with the
+  monotone integer (not wrapped), ``t_ns`` the robot's clock: cycles since the first state x
+  the period (it runs whether or not physics steps, as a KUKA box's timestamp), q and dq with the
   scenario's measurement noise, tau_msr the torque applied in the last step, tau_ext the
   disturbance torque, state CMD/MON and the link quality. Lockstep re-sends repeat the payload.
 - ``command_key(robot)``: TorqueCommands. A command answers the current state only if its
@@ -113,6 +114,7 @@ class ZenohFrontend:
         if hold_after < 1:
             raise ValueError(f"hold_after: must be >= 1, got {hold_after}")
         self.period_ns = period_ns  # the cycle each JointState reports
+        self._cycles = 0  # states prepared: the robot's clock is cycles x period
         self.plant = plant
         self.link = link
         self.hold_after = hold_after
@@ -170,7 +172,7 @@ class ZenohFrontend:
         state = trusted(
             JointState,
             seq=seq,
-            t_ns=p.tick * TICK_NS,
+            t_ns=self._cycles * self.period_ns,
             q=q,
             dq=dq,
             tau_msr=tau_msr,
@@ -180,6 +182,7 @@ class ZenohFrontend:
             period_ns=self.period_ns,
         )
         self._payload = encode_state(state)
+        self._cycles += 1
 
     def send(self) -> int:
         t = time.monotonic_ns()

@@ -221,6 +221,28 @@ def test_realtime_runs_at_about_1khz(scenario: Path, tmp_path: Path) -> None:
         assert np.all(np.diff(tr["seq"]) == 1)
 
 
+def test_the_robots_clock_runs_whether_or_not_physics_steps(scenario: Path) -> None:
+    """As a KUKA box's timestamp: t_ns is cycles x period from the first state, also before the
+    first command (physics not started), so the daemon's sequence check sees a clock that
+    advances with the counter."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    server = Server("--scenario", str(scenario), "--listen", endpoint, "--duration", "5")
+    client = None
+    try:
+        server.wait_ready()
+        client = Client(endpoint)
+        states = [client.next_state() for _ in range(30)]
+    finally:
+        if client is not None:
+            client.close()
+        server.kill()
+    seq = np.array([s.seq for s in states])
+    t_ns = np.array([s.t_ns for s in states])
+    assert np.all(np.diff(seq) >= 1) and seq[-1] - seq[0] >= 29
+    np.testing.assert_array_equal(t_ns - t_ns[0], (seq - seq[0]) * 1_000_000)
+    np.testing.assert_array_equal(states[-1].q, states[0].q)  # no physics yet: the arm rests
+
+
 def test_realtime_missing_commands_hold_in_mon_and_fresh_commands_resume(scenario: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     server = Server("--scenario", str(scenario), "--listen", endpoint, "--hold-after", "2")
