@@ -169,8 +169,14 @@ def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: li
     code, reason = EXIT_OK, ""
     # every compiled kernel loaded (or compiled) before the endpoint opens: none inside the loop
     summary["jit_warmup_s"] = jit.warm_up()
+    zenoh_log = None
+    if plan.zenoh is not None:  # refused links and denied messages, counted from zenoh's log
+        from protocol.zenoh_log import ZenohLog
+
+        zenoh_log = ZenohLog(prefix="eava daemon: zenoh").start()
     try:
-        endpoint = open_endpoint(args.endpoint, args.robot)
+        opts = {} if plan.zenoh is None else {"config": plan.zenoh}
+        endpoint = open_endpoint(plan.endpoint or args.endpoint, args.robot, **opts)
     except EndpointError as e:
         print(f"eava daemon: {e}", file=sys.stderr)
         return EXIT_LINK
@@ -222,6 +228,8 @@ def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: li
                        shadow_first_violation=s.shadow_first_violation or None,
                        note="shadow mode: no torque was sent; every answer was a HOLD, and the "
                             "trace holds what the controller would have commanded (tau_cmd)")
+    if zenoh_log is not None:
+        summary["security"] = {"tls": args.tls is not None, **zenoh_log.counts()}
     summary["exit_code"] = code
     _write_outputs(args, plan, trace, summary)
     return code

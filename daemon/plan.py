@@ -81,6 +81,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="enforce: SCHED_FIFO at --rt-priority (failure: exit 2); ignore: gc only")
     p.add_argument("--rt-priority", type=int, default=80, metavar="N")
     p.add_argument("--cpu", type=int, default=None, metavar="N", help="pin the loop to a CPU")
+    p.add_argument("--tls", type=Path, default=None, metavar="DIR",
+                   help="zenoh: mutual TLS with DIR's ca.pem, daemon.pem and daemon.key (eava "
+                        f"certs init DIR), and the access control; zenoh:// then connects to "
+                        f"{keys.TLS_SERVER_ENDPOINT}")
+    p.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE.json5",
+                   help="zenoh: a Zenoh config merged over the project's (and --tls's) defaults")
     p.add_argument("-v", "--verbose", action="count", default=0)
 
 
@@ -126,6 +132,8 @@ class Plan:
     trace_capacity: int
     initial_estimate: Estimate | None = None  # the prior's links (--initial-estimate)
     task_name: str | None = None  # the config's "name" (for --save-estimate)
+    zenoh: dict[str, Any] | None = None  # the session's config with --tls / --zenoh-config
+    endpoint: str = ""  # the endpoint URL (--tls: zenoh:// resolved to its tls/ locator)
 
 
 def make_plan(args: argparse.Namespace) -> Plan:
@@ -133,7 +141,7 @@ def make_plan(args: argparse.Namespace) -> Plan:
     d = load_config(args.config) if args.config is not None else {}
     cfg = ControllerConfig.from_dict(d.get("controller", {}), args.controller, args.a)
     task = Task.from_dict(d["task"]) if "task" in d else None
-    parse_url(args.endpoint)
+    endpoint, zenoh_session = zenoh_plan(args)
     keys.state_key(args.robot)  # ValueError for a bad robot id
     duration = args.duration if args.duration is not None else d.get("duration_s")
     if duration is not None and not (duration > 0):
@@ -174,4 +182,27 @@ def make_plan(args: argparse.Namespace) -> Plan:
     exp_name = d.get("name")
     return Plan(cfg, task, args.config, duration_ns, args.max_ticks, capacity,
                 initial_estimate=estimate,
-                task_name=exp_name if isinstance(exp_name, str) else args.config)
+                task_name=exp_name if isinstance(exp_name, str) else args.config,
+                zenoh=zenoh_session, endpoint=endpoint)
+
+
+def zenoh_plan(args: argparse.Namespace) -> tuple[str, dict[str, Any] | None]:
+    """(the endpoint URL, the Zenoh session's config or None for the plain default) from
+    --endpoint, --tls and --zenoh-config; ConfigError naming the option and the reason."""
+    from protocol import zenoh_config
+
+    tls, user = getattr(args, "tls", None), getattr(args, "zenoh_config", None)
+    spec = parse_url(args.endpoint)
+    if tls is None and user is None:
+        return args.endpoint, None
+    if spec.kind != "zenoh":
+        raise ConfigError("tls" if tls is not None else "zenoh-config",
+                          f"only with a zenoh:// endpoint, got {args.endpoint!r}")
+    url, locator = args.endpoint, spec.locator
+    if tls is not None and args.endpoint == "zenoh://":
+        url, locator = f"zenoh://{keys.TLS_SERVER_ENDPOINT}", keys.TLS_SERVER_ENDPOINT
+    if tls is not None and not locator.startswith("tls/"):
+        raise ConfigError("endpoint", f"{args.endpoint!r}: with --tls the locator is "
+                                      "tls/HOST:PORT")
+    return url, zenoh_config.session_dict("peer", connect=locator, tls_dir=tls,
+                                          role="daemon" if tls is not None else None, user=user)

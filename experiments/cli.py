@@ -37,6 +37,12 @@ def _run_args(p: argparse.ArgumentParser) -> None:
                    help="estimate file (eava estimate) whose links are the initial pi_hat")
     p.add_argument("--save-estimate", type=Path, default=None, metavar="FILE.json",
                    help="write the adapted links' final pi_hat here")
+    p.add_argument("--tls", type=Path, default=None, metavar="DIR",
+                   help="--transport zenoh: mutual TLS and access control, the server and the "
+                        "daemon with their certificates from DIR (eava certs init DIR)")
+    p.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE.json5",
+                   help="--transport zenoh: a Zenoh config merged over the project's defaults, "
+                        "for both processes")
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -47,6 +53,18 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError("cycle-ms", f"must be in 1..100 [ms], got {args.cycle_ms}")
     exp = load(args.experiment)
     out = args.out or Path("runs") / f"{exp.name}-{args.controller}"
+    if args.transport != "zenoh" and (args.tls is not None or args.zenoh_config is not None):
+        raise ConfigError("tls" if args.tls is not None else "zenoh-config",
+                          f"only with --transport zenoh, not {args.transport}")
+    if args.tls is not None:  # refused here, by name, before any process starts
+        from protocol.zenoh_config import tls_files
+
+        for role in ("server", "daemon"):
+            tls_files(args.tls, role)
+    if args.zenoh_config is not None:
+        from protocol.zenoh_config import load_user
+
+        load_user(args.zenoh_config)
     if args.transport == "inproc":
         r = run_experiment(exp, args.controller, a=args.a, ideal=args.ideal,
                            duration=args.duration, seed=args.seed, out=out, progress=True,
@@ -59,7 +77,8 @@ def _run(args: argparse.Namespace) -> int:
         r = run_over_transport(exp, args.controller, args.transport, a=args.a, ideal=args.ideal,
                                duration=args.duration, seed=args.seed, out=out, rerun=args.rerun,
                                cycle_ms=args.cycle_ms, save_estimate=args.save_estimate,
-                               initial_estimate=args.initial_estimate)
+                               initial_estimate=args.initial_estimate, tls=args.tls,
+                               zenoh_config=args.zenoh_config)
     m = r.metrics
     if sys.stdout.isatty():
         print(f"{exp.name} {args.controller}: final |q~| {m['final_q_err']:.4f} rad, "
@@ -118,10 +137,12 @@ COMMANDS: dict[str, tuple[str, tuple[Callable, Callable] | None]] = {
     "sweep": ("parameter sweeps (controllers x a x seeds) in parallel, one report", None),
     "estimate": ("an estimate file: per-link values against nominal, the payload it implies "
                  "(show), as an MJCF or URDF inertial (export)", None),
+    "certs": ("a development CA and a certificate per role for TLS on the Zenoh wire (init)",
+              None),
 }
 MODULES = {"report": "dashboards.report", "sim": "sim_server.main", "daemon": "daemon.main",
            "bench": "experiments.bench", "sweep": "experiments.sweep",
-           "estimate": "experiments.estimate_cli"}
+           "estimate": "experiments.estimate_cli", "certs": "experiments.certs"}
 
 
 def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:

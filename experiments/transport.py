@@ -39,12 +39,21 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
         return int(s.getsockname()[1])
 
 
-def wire_args(transport: str) -> tuple[list[str], list[str]]:
-    """(server args, daemon args) that connect the two over ``transport`` on a free port."""
+def wire_args(transport: str, tls: Path | None = None,
+              zenoh_config: Path | None = None) -> tuple[list[str], list[str]]:
+    """(server args, daemon args) that connect the two over ``transport`` on a free port; zenoh
+    only: tls, the certificate directory of both (``--tls``: a tls/ locator), zenoh_config, a
+    user's Zenoh config for both (``--zenoh-config``)."""
     if transport == "zenoh":
         port = free_port()
-        return (["--frontend", "zenoh", "--listen", f"tcp/127.0.0.1:{port}"],
-                ["--endpoint", f"zenoh://tcp/127.0.0.1:{port}"])
+        proto = "tcp" if tls is None else "tls"
+        extra = [] if tls is None else ["--tls", str(Path(tls).resolve())]
+        if zenoh_config is not None:
+            extra += ["--zenoh-config", str(Path(zenoh_config).resolve())]
+        return (["--frontend", "zenoh", "--listen", f"{proto}/127.0.0.1:{port}", *extra],
+                ["--endpoint", f"zenoh://{proto}/127.0.0.1:{port}", *extra])
+    if tls is not None or zenoh_config is not None:
+        raise ValueError(f"--tls, --zenoh-config: only with --transport zenoh, not {transport}")
     port = free_port(socket.SOCK_DGRAM)
     # --listen none: no Zenoh ground-truth session, so parallel FRI runs do not collide
     return (["--frontend", "fri", "--remote", f"127.0.0.1:{port}", "--listen", "none"],
@@ -89,11 +98,14 @@ def run_over_transport(
     daemon_extra: tuple[str, ...] = (),
     save_estimate: Path | None = None,
     initial_estimate: Path | None = None,
+    tls: Path | None = None,
+    zenoh_config: Path | None = None,
 ) -> RunResult:
     """Run ``exp`` with the server and the daemon as separate processes over ``transport``;
     cycle_ms: the robot's cycle [ms]; sim_extra, daemon_extra: more ``eava sim`` and
     ``eava daemon`` arguments (e.g. ``--timestamp-start``, ``--drill``); save_estimate,
-    initial_estimate: the daemon's ``--save-estimate`` and ``--initial-estimate``."""
+    initial_estimate: the daemon's ``--save-estimate`` and ``--initial-estimate``; tls,
+    zenoh_config: ``--tls`` and ``--zenoh-config`` of both (Zenoh only)."""
     if transport not in ("zenoh", "fri"):
         raise ValueError(f"transport: must be 'zenoh' or 'fri' here, got {transport!r}")
     if exp.source is None:
@@ -129,7 +141,7 @@ def run_over_transport(
         d_args += ["--blueprint", str(bp)]
     if ideal:
         sim_args.append("--ideal")
-    sim_wire, d_wire = wire_args(transport)
+    sim_wire, d_wire = wire_args(transport, tls, zenoh_config)
     sim_args += sim_wire
     d_args += d_wire
     env = dict(os.environ, PYTHONUNBUFFERED="1")

@@ -9,7 +9,6 @@ reads it) and ``eava/<robot>/alive/<role>`` (liveliness tokens). Ids are lowerca
 
 from __future__ import annotations
 
-import json
 import re
 from collections.abc import Sequence
 
@@ -18,7 +17,7 @@ import zenoh
 PREFIX = "eava"
 DEFAULT_ROBOT = "lwr"
 SERVER_ENDPOINT = "tcp/127.0.0.1:7447"  # where the robot server listens by default
-MODES = ("peer", "client", "router")
+TLS_SERVER_ENDPOINT = "tls/127.0.0.1:7447"  # the same with --tls
 FLOOR_LEGS = ("ping", "pong")  # bench -> echo, echo -> bench
 
 _ID = re.compile(r"[a-z0-9_-]+")
@@ -62,39 +61,19 @@ def floor_key(leg: str) -> str:
     return f"{PREFIX}/floor/{leg}"
 
 
-def _endpoints(kind: str, value: str | Sequence[str] | None) -> list[str]:
-    if value is None:
-        return []
-    items = [value] if isinstance(value, str) else list(value)
-    for e in items:
-        if not isinstance(e, str) or "/" not in e:
-            raise ValueError(f"zenoh_config.{kind}: {e!r} is not an endpoint like 'tcp/host:port'")
-    return items
-
-
 def zenoh_config(
     mode: str = "peer",
     listen: str | Sequence[str] | None = None,
     connect: str | Sequence[str] | None = None,
 ) -> zenoh.Config:
-    """The zenoh.Config for one process: multicast scouting off, endpoints explicit.
+    """The plain zenoh.Config for one process: multicast scouting off, endpoints explicit
+    (``protocol.zenoh_config.base``; TLS, access control and a user's file: ``session_config``
+    there).
 
     listen, connect: endpoint(s) such as ``SERVER_ENDPOINT``; None means none (so a process
     never listens on zenoh's default all-interfaces port unless asked). ValueError for an
     unknown mode, a client asked to listen, or an endpoint zenoh rejects.
     """
-    if mode not in MODES:
-        raise ValueError(f"zenoh_config.mode: {mode!r}, expected one of {', '.join(MODES)}")
-    listen_eps = _endpoints("listen", listen)
-    connect_eps = _endpoints("connect", connect)
-    if mode == "client" and listen_eps:
-        raise ValueError("zenoh_config.listen: a client does not listen; use mode='peer'")
-    config = zenoh.Config()
-    try:
-        config.insert_json5("mode", json.dumps(mode))
-        config.insert_json5("scouting/multicast/enabled", "false")
-        config.insert_json5("listen/endpoints", json.dumps(listen_eps))
-        config.insert_json5("connect/endpoints", json.dumps(connect_eps))
-    except zenoh.ZError as e:
-        raise ValueError(f"zenoh_config: {e}") from e
-    return config
+    from protocol import zenoh_config as zc
+
+    return zc.build(zc.base(mode, listen, connect))

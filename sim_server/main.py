@@ -4,6 +4,7 @@
              [--remote HOST:PORT] [--bind PORT] [--lockstep] [--ideal] [--seed N]
              [--duration S] [--robot ID] [--trace FILE] [--stats FILE] [--hold-after N]
              [--perfect-cycles N] [--cycle-ms N] [--seq-start N] [--timestamp-start S]
+             [--tls DIR] [--zenoh-config FILE.json5]
 
 Also ``python -m sim_server.main ...``. When serving, one line ``eava sim: ready {json}`` goes
 to stderr (front-end, mode, listen endpoint, FRI bind address and remote). At exit (duration
@@ -24,9 +25,10 @@ from typing import Any
 
 import numpy as np
 
-from protocol import keys
+from protocol import keys, zenoh_config
 from protocol.errors import ConfigError
 from protocol.robot import DT
+from protocol.zenoh_log import ZenohLog
 from sim_server.fri_front import DEFAULT_REMOTE, PERFECT_CYCLES, FriFrontend
 from sim_server.link_quality import LinkQuality
 from sim_server.plant import Plant
@@ -79,6 +81,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timestamp-start", type=float, default=0.0, metavar="S",
                    help="fri: MSR timestamp of the first cycle [s] (default 0); the timestamp is "
                         "S + cycles * cycle as float32, a box up for S seconds")
+    p.add_argument("--tls", type=Path, default=None, metavar="DIR",
+                   help="zenoh: mutual TLS with DIR's ca.pem, server.pem and server.key (eava "
+                        "certs init DIR) and the access control; listens on "
+                        f"{keys.TLS_SERVER_ENDPOINT} by default")
+    p.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE.json5",
+                   help="zenoh: a Zenoh config merged over the project's (and --tls's) defaults")
 
 
 def _remote(text: str | None) -> tuple[str, int]:
@@ -165,11 +173,22 @@ def main(args: argparse.Namespace) -> int:
     plant = Plant(cfg, seed=args.seed, q0=np.array(scenario.q_init))
     link = LinkQuality(period_ns=args.cycle_ms * 1_000_000, timing=not args.lockstep)
     session: Any = None
-    listen = keys.SERVER_ENDPOINT if args.listen is None else args.listen
+    default = keys.SERVER_ENDPOINT if args.tls is None else keys.TLS_SERVER_ENDPOINT
+    listen = default if args.listen is None else args.listen
+    secure = args.tls is not None or args.zenoh_config is not None
+    zenoh_log = None
     if listen != "none":
         _warn_if_remote_listen(listen)
         try:
-            session = open_session(listen)
+            config = zenoh_config.session_dict("peer", listen=[listen], tls_dir=args.tls,
+                                               role="server", user=args.zenoh_config)
+        except ConfigError as e:
+            print(f"{PROG}: --{e.field.split('.')[0]}: {e}", file=sys.stderr)
+            return 2
+        if secure:  # refused links and denied commands, counted from zenoh's own log
+            zenoh_log = ZenohLog(prefix=f"{PROG}: zenoh").start()
+        try:
+            session = open_session(listen, config)
         except ValueError as e:
             if remote is None or args.listen is not None:
                 print(f"{PROG}: --listen: {e}", file=sys.stderr)
@@ -200,7 +219,7 @@ def main(args: argparse.Namespace) -> int:
                 print(f"{PROG}: --bind: cannot bind 127.0.0.1:{args.bind} ({e})", file=sys.stderr)
                 return 2
             ready.update(fri_bind=f"127.0.0.1:{frontend.port}", remote=f"{remote[0]}:{remote[1]}")
-        return _serve(args, plant, frontend, link, truth, ready, scenario.name)
+        return _serve(args, plant, frontend, link, truth, ready, scenario.name, zenoh_log)
     finally:
         if frontend is not None:
             frontend.close()
@@ -211,7 +230,7 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _serve(args: argparse.Namespace, plant: Plant, frontend: Any, link: LinkQuality,
-           truth: Any, ready: dict[str, Any], name: str) -> int:
+           truth: Any, ready: dict[str, Any], name: str, zenoh_log: Any = None) -> int:
     """Run the loop with SIGINT/SIGTERM ending it; print and write the summary."""
     server = SimServer(plant, frontend, link, lockstep=args.lockstep, duration_s=args.duration,
                        truth=truth, trace=args.trace is not None, seq_start=args.seq_start,
@@ -226,6 +245,8 @@ def _serve(args: argparse.Namespace, plant: Plant, frontend: Any, link: LinkQual
             signal.signal(s, handler)
     summary["scenario"] = name
     summary["truth_published"] = getattr(truth, "published", 0)
+    if zenoh_log is not None:
+        summary["security"] = {"tls": args.tls is not None, **zenoh_log.counts()}
     if args.trace is not None:
         server.write_trace(args.trace)
     print(json.dumps(summary), flush=True)

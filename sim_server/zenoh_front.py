@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from protocol import keys
+from protocol import keys, zenoh_config
 from protocol.messages import CommandMode, JointState, SessionState, TorqueCommand, trusted
 from protocol.robot import N_JOINTS
 from protocol.wire import decode_command, encode_state, encode_status
@@ -47,13 +47,15 @@ from sim_server.plant import Plant
 TICK_NS = 1_000_000  # plant step [ns]
 
 
-def open_session(listen: str = keys.SERVER_ENDPOINT) -> zenoh.Session:
-    """The process's zenoh session: peer mode, listening on ``listen``, scouting off.
+def open_session(listen: str = keys.SERVER_ENDPOINT,
+                 config: dict[str, Any] | None = None) -> zenoh.Session:
+    """The process's zenoh session: peer mode, listening on ``listen``, scouting off; or from
+    ``config`` (``protocol.zenoh_config.session_dict``: TLS, access control, a user's file).
     ValueError if zenoh rejects the endpoint or cannot listen on it."""
-    config = keys.zenoh_config(mode="peer", listen=[listen])
+    d = zenoh_config.base("peer", listen=[listen]) if config is None else config
     try:
-        return zenoh.open(config)
-    except zenoh.ZError as e:
+        return zenoh.open(zenoh_config.build(d))
+    except (ValueError, zenoh.ZError) as e:
         raise ValueError(f"cannot listen on {listen!r}: {e}") from e
 
 

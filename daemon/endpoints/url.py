@@ -148,15 +148,17 @@ def _warn_if_remote(host: str, what: str) -> None:
 
 def open_endpoint(url: str, robot: str = "lwr", **opts: Any) -> Endpoint:
     """The endpoint for ``url``, opened. robot: the robot id (zenoh keys); opts: passed to the
-    endpoint (fri: ``peer``, ``cutoff_hz``; zenoh: none). ValueError for a bad URL or option."""
+    endpoint (fri: ``peer``, ``cutoff_hz``; zenoh: ``config``, the session's config as a dict,
+    ``protocol.zenoh_config.session_dict``). ValueError for a bad URL or option."""
     spec = parse_url(url)
     if spec.kind == "zenoh":
         from daemon.endpoints.zenoh import ZenohEndpoint
 
+        config = opts.pop("config", None)
         if opts:
             raise ValueError(f"endpoint URL {url!r}: zenoh takes no options, got {sorted(opts)}")
         _warn_if_remote(spec.host, "zenoh: connecting to")
-        endpoint: Any = ZenohEndpoint(spec.locator, robot)
+        endpoint: Any = ZenohEndpoint(spec.locator, robot, config=config)
     else:
         from daemon.endpoints.fri import FriEndpoint
 

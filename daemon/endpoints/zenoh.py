@@ -2,7 +2,8 @@
 ``eava/<robot>/command``.
 
 One session (peer mode, connecting to the server's locator, multicast scouting off; config from
-``protocol.keys.zenoh_config``). The subscriber's callback only decodes and drops the state into
+``protocol.keys.zenoh_config``, or a dict from ``protocol.zenoh_config.session_dict``: mutual TLS,
+access control, a user's file). The subscriber's callback only decodes and drops the state into
 a one-slot mailbox (newest wins); ``read`` takes it from there. The command publisher and the
 liveliness token ``eava/<robot>/alive/daemon`` are declared once, in ``open``.
 
@@ -24,7 +25,7 @@ import zenoh
 
 from daemon.endpoints.base import EndpointContext
 from daemon.errors import EndpointError
-from protocol import keys, wire
+from protocol import keys, wire, zenoh_config
 from protocol.messages import JointState, TorqueCommand
 
 log = logging.getLogger(__name__)
@@ -32,17 +33,23 @@ log = logging.getLogger(__name__)
 
 class ZenohEndpoint(EndpointContext):
     """Endpoint over a Zenoh session. locator: where the robot server listens (e.g.
-    ``tcp/127.0.0.1:7447``); robot: the robot id in the keys."""
+    ``tcp/127.0.0.1:7447``); robot: the robot id in the keys; config: the session's config as
+    a dict (``protocol.zenoh_config.session_dict``: it names the endpoints itself), None for the
+    plain one connecting to ``locator``."""
 
     def __init__(
-        self, locator: str = keys.SERVER_ENDPOINT, robot: str = keys.DEFAULT_ROBOT
+        self, locator: str = keys.SERVER_ENDPOINT, robot: str = keys.DEFAULT_ROBOT,
+        config: dict[str, Any] | None = None,
     ) -> None:
         self.locator = locator
         self.robot = robot
         self.state_key = keys.state_key(robot)
         self.command_key = keys.command_key(robot)
         self.liveliness_key = keys.liveliness_key(robot, "daemon")
-        self._config = keys.zenoh_config("peer", connect=locator)  # ValueError if malformed
+        if config is None:
+            self._config = keys.zenoh_config("peer", connect=locator)  # ValueError if malformed
+        else:
+            self._config = zenoh_config.build(config)
         self._cond = threading.Condition()
         self._slot: JointState | None = None
         self._closed = False
