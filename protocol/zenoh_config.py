@@ -11,7 +11,9 @@ keys (``server``: state, truth, status; ``daemon``: command), receive the keys i
 its liveliness token ``alive/<role>`` and watch everyone's. Everything else is denied, so an
 ``observer`` that puts a TorqueCommand has it dropped by the first project session (or router) it
 reaches. The rules are written from the enforcing session's side: ``ingress`` is what a subject
-sends to it, ``egress`` what it sends to a subject.
+sends to it, ``egress`` what it sends to a subject. Subscriptions are declared to every role, so
+a session that puts where it may not does send, and is denied (and counted, ``zenoh_log``) on
+arrival.
 """
 
 from __future__ import annotations
@@ -197,11 +199,11 @@ def access_control() -> dict[str, Any]:
     rules: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
     for name, role in ROLES.items():
-        own = []
-        if role.puts:  # it puts to us; we tell it who subscribes (so it routes to us)
-            own += [_rule(f"{name}-put", ["put"], "ingress", _under(role.puts)),
-                    _rule(f"{name}-put-routes", ["declare_subscriber"], "egress",
-                          _under(role.puts))]
+        # we tell every role who subscribes to what (so a put it may not make is sent, then
+        # denied and counted here, rather than dropped unseen at its side)
+        own = [_rule(f"{name}-routes", ["declare_subscriber"], "egress", _under(ALL))]
+        if role.puts:  # it puts to us
+            own.append(_rule(f"{name}-put", ["put"], "ingress", _under(role.puts)))
         if role.reads:  # we deliver to it; it tells us it subscribes
             own += [_rule(f"{name}-read", ["put"], "egress", _under(role.reads)),
                     _rule(f"{name}-subscribe", ["declare_subscriber"], "ingress",

@@ -37,6 +37,7 @@ _ANSI = re.compile(rb"\x1b\[[0-9;]*m")
 _DENIED = re.compile(rb"(?:Using cached result: )?([0-9a-f]+)(?: on (\S+))? is unauthorized to "
                      rb"(.+?) \((ingress|egress)\) on (\S+)")
 _CN = re.compile(rb"CertCommonName\(([^)]*)\)")
+_HINT = " Hint: increase the system open file limit."  # zenoh's, on any refused accept
 _LEVEL = re.compile(rb"^\S+\s+(TRACE|DEBUG|INFO|WARN|ERROR)\s")
 
 _started: ZenohLog | None = None
@@ -145,7 +146,7 @@ class ZenohLog:
 
     @staticmethod
     def _message(line: bytes) -> str:
-        text = line.decode(errors="replace")
+        text = line.decode(errors="replace").replace(_HINT, "")
         _, sep, rest = text.partition(": ")
         return rest if sep else text
 
