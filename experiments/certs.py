@@ -92,7 +92,8 @@ def init(directory: Path, hosts: list[str] | None = None, days: int = DEFAULT_DA
 
     ca_key = ec.generate_private_key(ec.SECP256R1())
     ca_name = x509.Name([x509.NameAttribute(NameOID.ORGANIZATION_NAME, "eava"),
-                         x509.NameAttribute(NameOID.COMMON_NAME, "eava development CA")])
+                         x509.NameAttribute(NameOID.COMMON_NAME,  # one name per CA made
+                                            f"eava development CA {os.urandom(4).hex()}")])
     ca = (x509.CertificateBuilder().subject_name(ca_name).issuer_name(ca_name)
           .public_key(ca_key.public_key()).serial_number(x509.random_serial_number())
           .not_valid_before(start).not_valid_after(end)

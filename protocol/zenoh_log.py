@@ -6,15 +6,18 @@ denied message never reaches a callback. It does log both (Rust ``tracing``, whi
 writes to file descriptor 1): a refused handshake as a WARN line of ``zenoh_link_tls`` (``peer
 sent no certificates``, ``received fatal alert: UnknownCA``, ``invalid peer certificate``, a
 plain TCP peer's ``corrupt message``), a denial as a TRACE line of the access-control
-interceptor (``<zid> is unauthorized to Put (ingress) on eava/lwr/command``). ``ZenohLog.start``
+interceptor (``Using cached result: <zid> is unauthorized to Put (ingress) on eava/lwr/command``,
+one per message; the uncached lines, which name the peer's certificate, are written when a new
+link's permissions are computed for every message kind, not per message). ``ZenohLog.start``
 turns that log on (``FILTER``; a ``RUST_LOG`` of the user's is kept, ours appended), moves fd 1
 onto a pipe that a thread reads (``sys.stdout`` goes on writing to the real stdout), counts the
 lines, and logs to stderr each refused handshake and the first denial per
-(message, flow, key expression, remote). Ingress denials only (``[demux]``: messages received);
-what this process would have sent and was denied is not logged, nor counted.
+(message, key expression, remote). Ingress denials only (messages received); what this process
+would have sent and was denied is not counted.
 
-Cost: the interceptor writes one TRACE line for every message received, allowed ones too (one per
-cycle for the robot server); the reader wakes at most every ``BATCH_S``.
+Cost: the interceptor writes one TRACE line for every message checked, allowed ones too (two per
+cycle for the robot server: the state out, the command in); the reader wakes at most every
+``BATCH_S``.
 """
 
 from __future__ import annotations
@@ -29,12 +32,12 @@ from collections import Counter
 from typing import Any, TextIO
 
 ACL_TARGET = "zenoh::net::routing::interceptor::access_control"
-FILTER = f"warn,{ACL_TARGET}[demux]=trace"
+FILTER = f"warn,{ACL_TARGET}=trace"
 BATCH_S = 0.05  # the reader's longest sleep between reads [s]
 PIPE_BYTES = 1 << 20  # pipe capacity asked for (Linux F_SETPIPE_SZ), so zenoh never blocks
 _F_SETPIPE_SZ = 1031
 _ANSI = re.compile(rb"\x1b\[[0-9;]*m")
-_DENIED = re.compile(rb"(?:Using cached result: )?([0-9a-f]+)(?: on (\S+))? is unauthorized to "
+_DENIED = re.compile(rb"(Using cached result: )?([0-9a-f]+)(?: on (\S+))? is unauthorized to "
                      rb"(.+?) \((ingress|egress)\) on (\S+)")
 _CN = re.compile(rb"CertCommonName\(([^)]*)\)")
 _HINT = " Hint: increase the system open file limit."  # zenoh's, on any refused accept
@@ -128,13 +131,13 @@ class ZenohLog:
             self._log(f"{what}{self._message(line)}")
 
     def _denial(self, m: re.Match[bytes], line: bytes) -> None:
-        zid, face, message, flow, key = m.groups()
+        cached, zid, face, message, flow, key = m.groups()
         cn = _CN.search(face or b"")
         with self._lock:
             if cn is not None:
                 self._cn[zid] = cn.group(1).decode(errors="replace")
             peer = self._cn.get(zid, zid.decode()[:8])
-            if flow != b"ingress":
+            if flow != b"ingress" or cached is None:  # uncached: the cache being filled
                 return
             label = f"{message.decode(errors='replace')} {key.decode(errors='replace')}"
             self._denied[label] += 1

@@ -33,9 +33,9 @@ def test_denials_are_counted_per_message_and_peer_and_logged_once() -> None:
     for line in (FIRST, CACHED, CACHED, ALLOWED):
         tap.feed(line.encode())
     c = tap.counts()
-    assert c["denied_total"] == 3
-    assert c["denied"] == {"Put eava/lwr/command": 3}
-    assert c["by_peer"] == {"observer": 3}  # the zid's common name, from the first line
+    assert c["denied_total"] == 2  # the uncached line: a new link's permissions being computed
+    assert c["denied"] == {"Put eava/lwr/command": 2}
+    assert c["by_peer"] == {"observer": 2}  # the zid's common name, from the uncached line
     assert c["refused_links"] == 0
     assert out.getvalue().splitlines() == [
         "eava sim: zenoh: access control denied Put eava/lwr/command from observer (further "
