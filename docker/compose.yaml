@@ -1,6 +1,9 @@
 # eava in containers: the robot server and the control daemon, one image, two commands.
 #
-#   docker compose -f docker/compose.yaml up --build            # sim + daemon, peer to peer
+#   docker compose -f docker/compose.yaml --profile secure up --build sim-tls daemon-tls
+#                                                  # mutual TLS + access control (certs: EAVA_CERTS)
+#   docker compose -f docker/compose.yaml up --build            # sim + daemon, peer to peer, plain
+#                                                  # TCP: one machine only
 #   EAVA_ENDPOINT=tcp/router:7447 \
 #     docker compose -f docker/compose.yaml --profile router up  # the daemon through a router
 #   EAVA_RERUN=connect:rerun+http://viewer:9876/proxy \
@@ -113,6 +116,98 @@ services:
     ports:
       - 127.0.0.1:9090:9090
       - 127.0.0.1:9876:9876
+
+  # --- profile "secure": mutual TLS and the access control on every Zenoh link ----------------
+  # The certificates: a directory made by `eava certs init DIR` (or a site's own CA, same file
+  # names), mounted read-only: EAVA_CERTS (default ../certs, the repository's certs/). Start
+  # these services by name: `--profile secure up sim-tls daemon-tls [router-tls]` (the plain
+  # sim and daemon above have no profile and would start too).
+  sim-tls:
+    <<: *eava
+    profiles: ["secure"]
+    command:
+      - sim
+      - --scenario
+      - ${EAVA_SCENARIO:-exp1}
+      - --frontend
+      - zenoh
+      - --listen
+      - tls/0.0.0.0:7447
+      - --tls
+      - /home/eava/certs
+    volumes:
+      - ${EAVA_CERTS:-../certs}:/home/eava/certs:ro
+    expose:
+      - "7447"
+    healthcheck:
+      # healthy once port 7447 listens (read from /proc: a bare connect would be a refused
+      # TLS link, counted in the server's summary)
+      test:
+        - CMD
+        - python
+        - -c
+        - "import sys; sys.exit(0 if any(f[1].endswith(':1D17') and f[3] == '0A' for f in
+          (ln.split() for ln in open('/proc/net/tcp').readlines()[1:])) else 1)"
+      interval: 5s
+      timeout: 3s
+      retries: 12
+      start_period: 60s
+
+  daemon-tls:
+    <<: *eava
+    profiles: ["secure"]
+    command:
+      - daemon
+      - --endpoint
+      - zenoh://${EAVA_TLS_ENDPOINT:-tls/sim-tls:7447}
+      - --tls
+      - /home/eava/certs
+      - --controller
+      - ${EAVA_CONTROLLER:-ca-eava}
+      - --config
+      - ${EAVA_SCENARIO:-exp1}
+      - --rerun
+      - ${EAVA_RERUN:-off}
+      - --trace
+      - runs/daemon-trace.npz
+      - --summary
+      - runs/daemon-summary.json
+    volumes:
+      - runs:/home/eava/runs
+      - ${EAVA_CERTS:-../certs}:/home/eava/certs:ro
+    depends_on:
+      sim-tls:
+        condition: service_healthy
+      router-tls:
+        condition: service_started
+        required: false
+      viewer:
+        condition: service_started
+        required: false
+
+  # The router with TLS and the access control (zenoh-router-tls.json5): connects out to the
+  # robot server, listens for daemons and observers; EAVA_TLS_ENDPOINT=tls/router-tls:7447
+  # sends the daemon through it.
+  router-tls:
+    image: eclipse/zenoh:1.10.2
+    profiles: ["secure"]
+    command:
+      - --config
+      - /etc/zenoh/router.json5
+      - --connect
+      - ${EAVA_SIM_TLS_LOCATOR:-tls/sim-tls:7447}
+    environment:
+      # refused TLS links (WARN) and access-control denials (TRACE, one line per message)
+      RUST_LOG: ${EAVA_ROUTER_LOG:-warn,zenoh::net::routing::interceptor::access_control=trace}
+    volumes:
+      - ./zenoh-router-tls.json5:/etc/zenoh/router.json5:ro
+      - ${EAVA_CERTS:-../certs}:/etc/zenoh/certs:ro
+    ports:
+      - ${EAVA_ROUTER_BIND:-127.0.0.1}:7447:7447
+    depends_on:
+      sim-tls:
+        condition: service_healthy
+    restart: "no"
 
 volumes:
   runs:

@@ -19,9 +19,9 @@
 - gc_policy_step_us: the CA+eAVA step under the garbage-collector policies default, freeze
   (collect and freeze start-up objects: the loop's policy) and disable;
 - machine: cores, CPU model, Python and package versions.
-Transport figures (lockstep_speed.zenoh/fri, realtime.*, and realtime_floor.*: the same 1 kHz
-round trip with a bare echo instead of the sim and the daemon) are added by
-``experiments.transport_bench``.
+Transport figures (lockstep_speed.zenoh/zenoh_tls/fri, realtime.zenoh/zenoh_tls/fri: zenoh_tls
+with mutual TLS and the access control, and realtime_floor.*: the same 1 kHz round trip with a
+bare echo instead of the sim and the daemon) are added by ``experiments.transport_bench``.
 """
 
 from __future__ import annotations

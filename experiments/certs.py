@@ -7,8 +7,9 @@ Writes ``ca.pem`` and ``ca.key`` (the CA: keep its key off the robot's machines 
 are made), and ``<role>.pem`` + ``<role>.key`` for server, daemon, router and observer; every
 file mode 0600, DIR 0700. A role's certificate has the role as its common name (the access
 control knows roles by it) and names ``localhost``, ``127.0.0.1``, ``::1``, the compose services
-``sim`` and ``router``, and each ``--host`` (name or address) as subject alternative names, so a
-peer that connects by one of them can verify it. Keys: ECDSA P-256.
+``sim``, ``router``, ``sim-tls`` and ``router-tls``, and each ``--host`` (name or address) as
+subject alternative names, so a peer that connects by one of them can verify it. Keys: ECDSA
+P-256.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from pathlib import Path
 
 from protocol.zenoh_config import CA_FILE, ROLE_NAMES
 
-DEFAULT_HOSTS = ("localhost", "127.0.0.1", "::1", "sim", "router")
+DEFAULT_HOSTS = ("localhost", "127.0.0.1", "::1", "sim", "router", "sim-tls", "router-tls")
 DEFAULT_DAYS = 365
 
 

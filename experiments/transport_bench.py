@@ -2,7 +2,8 @@
 FRI 1.x, with `eava sim` and `eava daemon` as two processes on 127.0.0.1.
 
 - lockstep_speed.<transport>: simulated seconds per wall second of the server's cycle loop in
-  lockstep (experiment 1, CA+eAVA), process start-up excluded;
+  lockstep (experiment 1, CA+eAVA), process start-up excluded; ``zenoh_tls`` is Zenoh with
+  mutual TLS and the access control (``--tls``, certificates of a fresh ``eava certs init``);
 - realtime.<transport>: the server at 1 kHz on absolute deadlines for ``seconds``:
   in_time_fraction (cycles answered before the next cycle, counted from the first answer),
   rtt_p50_us / rtt_p99_us / rtt_max_us (state sent -> answering command received, at the
@@ -37,8 +38,27 @@ from experiments.transport import run_over_transport, wire_args
 PERIOD_US = 1000.0
 
 
+TRANSPORTS = ("zenoh", "zenoh_tls", "fri")
+_certs: list[Path] = []
+
+
+def _wire(transport: str) -> tuple[str, Path | None]:
+    """(the transport of the processes, the certificate directory or None) for a bench name:
+    ``zenoh_tls`` is Zenoh with ``--tls`` (certificates made once per process)."""
+    if transport != "zenoh_tls":
+        return transport, None
+    if not _certs:
+        from experiments.certs import init
+
+        d = Path(tempfile.mkdtemp(prefix="eava-bench-certs-")) / "certs"
+        init(d)
+        _certs.append(d)
+    return "zenoh", _certs[0]
+
+
 def lockstep_speed(transport: str, seconds: float = 4.0) -> float:
-    r = run_over_transport(load("exp1"), "ca-eava", transport, duration=seconds)
+    wire, tls = _wire(transport)
+    r = run_over_transport(load("exp1"), "ca-eava", wire, duration=seconds, tls=tls)
     server = r.metrics["server"]
     return float(server["t_s"]) / float(server["wall_s"])
 
@@ -53,7 +73,7 @@ def realtime(transport: str, seconds: float = 30.0) -> dict[str, Any]:
     dmn = [sys.executable, "-m", "experiments.cli", "daemon", "--controller", "ca-eava",
            "--config", src, "--duration", f"{seconds + 60}", "--on-leave-cmd", "wait",
            "--watchdog", "0.5", "--summary", str(work / "daemon.json")]
-    sim_wire, d_wire = wire_args(transport)
+    sim_wire, d_wire = wire_args(*_wire(transport))
     sim += sim_wire
     dmn += d_wire
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -219,7 +239,7 @@ def run(res: dict[str, Any], seconds: float = 60.0) -> dict[str, Any]:
     """The transport part of ``eava bench``."""
     out: dict[str, Any] = {"lockstep_speed": dict(res.get("lockstep_speed", {})), "realtime": {},
                            "realtime_floor": {}}
-    for tr in ("zenoh", "fri"):
+    for tr in TRANSPORTS:
         out["lockstep_speed"][tr] = lockstep_speed(tr)
         out["realtime"][tr] = realtime(tr, seconds)
     for tr in ("udp", "zenoh"):
@@ -229,6 +249,6 @@ def run(res: dict[str, Any], seconds: float = 60.0) -> dict[str, Any]:
 
 if __name__ == "__main__":
     secs = float(sys.argv[1]) if len(sys.argv) > 1 else 10.0
-    what = sys.argv[2:] or ["zenoh", "fri"]
+    what = sys.argv[2:] or list(TRANSPORTS)
     print(json.dumps({t: realtime_floor(t.removeprefix("floor-"), secs) if t.startswith("floor-")
                       else realtime(t, secs) for t in what}, indent=2))

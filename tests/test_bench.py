@@ -37,3 +37,11 @@ def test_realtime_floor_echoes_over_udp_and_zenoh() -> None:
         assert 0.0 <= f["in_time_fraction"] <= 1.0
         assert f["missed"] < 300, f  # the echo answered (timing itself is not asserted)
         assert f["rtt_p50_us"] > 0 and f["rtt_max_us"] >= f["rtt_p99_us"] >= f["rtt_p50_us"]
+
+
+def test_realtime_over_tls_is_served_and_reported_like_tcp() -> None:
+    from experiments.transport_bench import realtime
+
+    r = realtime("zenoh_tls", seconds=1.0)
+    assert r["commanded_s"] > 0 and r["cycles_from_first_answer"] > 0, r
+    assert r["rtt_p50_us"] > 0 and r["rtt_max_us"] >= r["rtt_p99_us"] >= r["rtt_p50_us"]
