@@ -4,6 +4,7 @@ cost by themselves.
 
     python -m experiments.echo udp               # prints its UDP port, then echoes
     python -m experiments.echo zenoh ENDPOINT    # connects to ENDPOINT, prints "ready", echoes
+    python -m experiments.echo zenoh tls/HOST:PORT --tls DIR   # the same as role daemon, TLS
 
 UDP: a blocking ``recvfrom`` loop on 127.0.0.1 that sends back the first ``ANSWER_BYTES`` of each
 datagram (an FRI command's size) to its sender. Zenoh: a subscriber on ``keys.floor_key("ping")``
@@ -32,14 +33,16 @@ def udp_echo() -> None:
         s.sendto(buf[:ANSWER_BYTES], addr)
 
 
-def zenoh_echo(connect: str) -> None:
+def zenoh_echo(connect: str, tls: str | None = None) -> None:
     """Connect to ``connect`` (an endpoint such as ``tcp/127.0.0.1:7447``), print "ready", answer
-    every ping with a pong."""
+    every ping with a pong. tls: a certificate directory (the echo is role daemon, with mutual
+    TLS and the access control)."""
     import zenoh
 
-    from protocol import keys
+    from protocol import keys, zenoh_config
 
-    s = zenoh.open(keys.zenoh_config("peer", connect=connect))
+    s = zenoh.open(zenoh_config.session_config("peer", connect=connect, tls_dir=tls,
+                                               role="daemon" if tls else None))
     pub = s.declare_publisher(keys.floor_key("pong"), priority=zenoh.Priority.REAL_TIME,
                               express=True)
 
@@ -56,13 +59,14 @@ def main(argv: list[str] | None = None) -> int:
                                 description="the bare echo of eava bench's realtime_floor")
     p.add_argument("transport", choices=("udp", "zenoh"))
     p.add_argument("endpoint", nargs="?", help="zenoh: the endpoint to connect to")
+    p.add_argument("--tls", default=None, metavar="DIR", help="zenoh: certificates (role daemon)")
     args = p.parse_args(argv)
     if args.transport == "udp":
         udp_echo()
     elif args.endpoint is None:
         p.error("zenoh needs the endpoint to connect to")
     else:
-        zenoh_echo(args.endpoint)
+        zenoh_echo(args.endpoint, args.tls)
     return 0
 
 

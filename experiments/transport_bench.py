@@ -10,11 +10,12 @@ FRI 1.x, with `eava sim` and `eava daemon` as two processes on 127.0.0.1.
   server), worst_late_us (the largest round trip beyond one period; 0 if none), and the counts;
   commanded_s: physics seconds run (the plant steps only once the session commands: a run whose
   box never reached CMD, or stopped early, ends ``seconds`` + 30 s after start, ``timed_out``);
-- realtime_floor.{udp,zenoh}: the same figures for a bare echo: this process sends a payload of
-  the state's size at 1 kHz on the server's clock and another process sends one back at once,
-  with no simulation and no controller (``experiments.echo``; UDP: a blocking ``recvfrom`` loop;
-  Zenoh: a subscriber callback that publishes the answer, the sockets and threads the fronts
-  use). It is what the machine and the transport cost by themselves: the real-time figures cannot
+- realtime_floor.{udp,zenoh,zenoh_tls}: the same figures for a bare echo: this process sends a
+  payload of the state's size at 1 kHz on the server's clock and another process sends one back
+  at once, with no simulation and no controller (``experiments.echo``; UDP: a blocking
+  ``recvfrom`` loop; Zenoh: a subscriber callback that publishes the answer, the sockets and
+  threads the fronts use; zenoh_tls: the same with mutual TLS and the access control, this
+  process as role server, the echo as role daemon). It is what the machine and the transport cost by themselves: the real-time figures cannot
   beat it.
 """
 
@@ -135,7 +136,10 @@ STATE_BYTES = {"udp": 916, "zenoh": 260}  # an FRI MSR; a msgpack JointState
 
 
 def realtime_floor(transport: str, seconds: float = 10.0) -> dict[str, Any]:
-    """1 kHz ping-pong with a bare echo process over ``transport`` ("udp" or "zenoh")."""
+    """1 kHz ping-pong with a bare echo process over ``transport`` ("udp", "zenoh", or
+    "zenoh_tls": this process as role server, the echo as role daemon, mutual TLS and the access
+    control)."""
+    transport, tls = _wire(transport)
     import select
     import socket
     import threading
@@ -152,11 +156,14 @@ def realtime_floor(transport: str, seconds: float = 10.0) -> dict[str, Any]:
         import zenoh
 
         from experiments.transport import free_port
-        from protocol import keys
+        from protocol import keys, zenoh_config
 
-        locator = f"tcp/127.0.0.1:{free_port()}"
-        session = zenoh.open(keys.zenoh_config("peer", listen=[locator]))
+        locator = f"{'tcp' if tls is None else 'tls'}/127.0.0.1:{free_port()}"
+        session = zenoh.open(zenoh_config.session_config(
+            "peer", listen=[locator], tls_dir=tls, role=None if tls is None else "server"))
         echo_cmd.append(locator)
+        if tls is not None:
+            echo_cmd += ["--tls", str(tls)]
     echo = subprocess.Popen(echo_cmd, stdout=subprocess.PIPE, text=True, env=env, cwd=root)
     try:
         assert echo.stdout is not None
@@ -242,7 +249,7 @@ def run(res: dict[str, Any], seconds: float = 60.0) -> dict[str, Any]:
     for tr in TRANSPORTS:
         out["lockstep_speed"][tr] = lockstep_speed(tr)
         out["realtime"][tr] = realtime(tr, seconds)
-    for tr in ("udp", "zenoh"):
+    for tr in ("udp", "zenoh", "zenoh_tls"):
         out["realtime_floor"][tr] = realtime_floor(tr, seconds)
     return out
 

@@ -7,8 +7,9 @@ controller), ``router`` (a Zenoh router: trusted to forward, and to enforce the 
 ``ca.pem`` and ``<role>.pem`` + ``<role>.key`` per role (``eava certs init DIR`` makes one).
 
 What the access control lets each role do on ``eava/<robot>/...`` (``ROLES``): put on its own
-keys (``server``: state, truth, status; ``daemon``: command), receive the keys it reads, declare
-its liveliness token ``alive/<role>`` and watch everyone's. Everything else is denied, so an
+keys (``server``: state, truth, status; ``daemon``: command; and the bench's bare echo,
+``eava/floor/ping`` and ``pong``), receive the keys it reads, declare its liveliness token
+``alive/<role>`` and watch everyone's. Everything else is denied, so an
 ``observer`` that puts a TorqueCommand has it dropped by the first project session (or router) it
 reaches. The rules are written from the enforcing session's side: ``ingress`` is what a subject
 sends to it, ``egress`` what it sends to a subject. Subscriptions are declared to every role, so
@@ -34,24 +35,33 @@ PREFIX = "eava"  # protocol.keys.PREFIX (keys imports this module lazily)
 MODES = ("peer", "client", "router")
 ROLE_NAMES = ("server", "daemon", "router", "observer")
 CA_FILE = "ca.pem"
-ALL = ("state", "command", "status", "truth")
 
 
 @dataclass(frozen=True)
 class Role:
-    """What one role may do: keys (under ``eava/<robot>/``) it puts and reads; token: whether
-    it declares a liveliness token ``alive/<role>``."""
+    """What one role may do: key expressions it puts and reads; token: whether it declares a
+    liveliness token ``alive/<role>``."""
 
     puts: tuple[str, ...]
     reads: tuple[str, ...]
     token: bool
 
 
+def _under(names: Sequence[str]) -> tuple[str, ...]:
+    return tuple(f"{PREFIX}/*/{n}" for n in names)
+
+
+ALL = _under(("state", "command", "status", "truth"))
+# the bare echo of eava bench (experiments.echo): the bench's session (role server) pings, the
+# echo (role daemon) answers, so the TLS figures cross the same rules as the robot's traffic
+PING, PONG = f"{PREFIX}/floor/ping", f"{PREFIX}/floor/pong"
 ROLES: dict[str, Role] = {
-    "server": Role(puts=("state", "truth", "status"), reads=("command",), token=True),
-    "daemon": Role(puts=("command",), reads=("state", "status"), token=True),
-    "observer": Role(puts=(), reads=("state", "truth", "status"), token=False),
-    "router": Role(puts=ALL, reads=ALL, token=True),
+    "server": Role(puts=(*_under(("state", "truth", "status")), PING),
+                   reads=(*_under(("command",)), PONG), token=True),
+    "daemon": Role(puts=(*_under(("command",)), PONG), reads=(*_under(("state", "status")), PING),
+                   token=True),
+    "observer": Role(puts=(), reads=_under(("state", "truth", "status")), token=False),
+    "router": Role(puts=(*ALL, PING, PONG), reads=(*ALL, PING, PONG), token=True),
 }
 
 
@@ -188,10 +198,6 @@ def _rule(rule_id: str, messages: list[str], flow: str, keys: Sequence[str]) -> 
             "key_exprs": list(keys)}
 
 
-def _under(names: Sequence[str]) -> list[str]:
-    return [f"{PREFIX}/*/{n}" for n in names]
-
-
 def access_control() -> dict[str, Any]:
     """The ``access_control`` section: default deny; per role, the rules of ``ROLES``."""
     alive_all = _under(["alive/*"])
@@ -201,13 +207,12 @@ def access_control() -> dict[str, Any]:
     for name, role in ROLES.items():
         # we tell every role who subscribes to what (so a put it may not make is sent, then
         # denied and counted here, rather than dropped unseen at its side)
-        own = [_rule(f"{name}-routes", ["declare_subscriber"], "egress", _under(ALL))]
+        own = [_rule(f"{name}-routes", ["declare_subscriber"], "egress", (*ALL, PING, PONG))]
         if role.puts:  # it puts to us
-            own.append(_rule(f"{name}-put", ["put"], "ingress", _under(role.puts)))
+            own.append(_rule(f"{name}-put", ["put"], "ingress", role.puts))
         if role.reads:  # we deliver to it; it tells us it subscribes
-            own += [_rule(f"{name}-read", ["put"], "egress", _under(role.reads)),
-                    _rule(f"{name}-subscribe", ["declare_subscriber"], "ingress",
-                          _under(role.reads))]
+            own += [_rule(f"{name}-read", ["put"], "egress", role.reads),
+                    _rule(f"{name}-subscribe", ["declare_subscriber"], "ingress", role.reads)]
         if role.token:
             tokens = alive_all if name == "router" else _under([f"alive/{name}"])
             own.append(_rule(f"{name}-token", ["liveliness_token"], "ingress", tokens))

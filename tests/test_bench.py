@@ -28,10 +28,10 @@ def test_bench_json_has_the_contract_keys() -> None:
     assert d["machine"]["cores"] >= 1 and "python" in d["machine"]
 
 
-def test_realtime_floor_echoes_over_udp_and_zenoh() -> None:
+def test_realtime_floor_echoes_over_udp_zenoh_and_zenoh_tls() -> None:
     from experiments.transport_bench import realtime_floor
 
-    for transport in ("udp", "zenoh"):
+    for transport in ("udp", "zenoh", "zenoh_tls"):
         f = realtime_floor(transport, seconds=0.3)
         assert f["cycles"] == 300
         assert 0.0 <= f["in_time_fraction"] <= 1.0

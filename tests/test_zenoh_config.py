@@ -68,8 +68,8 @@ def test_only_the_daemon_may_put_commands_and_only_the_server_state_and_truth() 
             r = rules[rid]
             if "put" in r["messages"] and r["flows"] == ["ingress"]:
                 puts.setdefault(subject, set()).update(r["key_exprs"])
-    assert puts["daemon"] == {"eava/*/command"}
-    assert puts["server"] == {"eava/*/state", "eava/*/truth", "eava/*/status"}
+    assert puts["daemon"] == {"eava/*/command", "eava/floor/pong"}  # + the bench's echo
+    assert puts["server"] == {"eava/*/state", "eava/*/truth", "eava/*/status", "eava/floor/ping"}
     assert "observer" not in puts  # it may only subscribe
     assert {s["id"]: s["cert_common_names"] for s in acl["subjects"]} == {
         r: [r] for r in zenoh_config.ROLE_NAMES}

@@ -205,3 +205,44 @@ def test_an_observer_that_publishes_commands_changes_nothing_and_receives_state(
         assert np.array_equal(ours[k], theirs[k], equal_nan=True), k
     assert observer.states > 1000  # it kept receiving state the whole run
     assert json.loads((tmp_path / "d.json").read_text())["commanded"] == int(DURATION * 1000)
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["sim", "--scenario", "exp1", "--tls", "{missing}"],
+         r"--tls: config field 'tls': .*missing: not a directory"),
+        (["sim", "--scenario", "exp1", "--tls", "{certs}", "--listen", "tcp/127.0.0.1:1"],
+         r"'tcp/127\.0\.0\.1:1': with --tls every endpoint is tls/HOST:PORT"),
+        (["sim", "--scenario", "exp1", "--zenoh-config", "{bad}"],
+         r"--zenoh-config: config field 'zenoh-config': .*bad\.json5: not valid json5"),
+        (["daemon", "--controller", "ca", "--endpoint", "zenoh://", "--tls", "{nokey}"],
+         r"config field 'tls': .*nokey/daemon\.key: missing"),
+        (["daemon", "--controller", "ca", "--endpoint", "zenoh://tcp/127.0.0.1:1", "--tls",
+          "{certs}"], r"config field 'endpoint': .*with --tls the locator is tls/HOST:PORT"),
+        (["daemon", "--controller", "ca", "--endpoint", "fri://127.0.0.1:1", "--tls", "{certs}"],
+         r"config field 'tls': only with a zenoh:// endpoint"),
+        (["run", "exp1", "--controller", "ca", "--transport", "fri", "--tls", "{certs}"],
+         r"config field 'tls': only with --transport zenoh, not fri"),
+        (["run", "exp1", "--controller", "ca", "--transport", "zenoh", "--tls", "{nokey}"],
+         r"nokey/server\.key: missing"),
+    ],
+)
+def test_bad_tls_or_zenoh_config_input_exits_2_at_start_up_naming_it(
+    certs: Path, tmp_path: Path, argv: list[str], message: str
+) -> None:
+    import re
+    import shutil
+
+    nokey = tmp_path / "nokey"
+    shutil.copytree(certs, nokey)
+    (nokey / "daemon.key").unlink()
+    (nokey / "server.key").unlink()
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{mode: ")
+    paths = {"missing": tmp_path / "missing", "certs": certs, "nokey": nokey, "bad": bad}
+    args = [a.format(**paths) for a in argv]
+    p = subprocess.run([sys.executable, "-m", "experiments.cli", *args], capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 2, p.stderr[-2000:]
+    assert re.search(message, p.stderr), p.stderr[-2000:]
