@@ -15,8 +15,8 @@ FRI 1.x, with `eava sim` and `eava daemon` as two processes on 127.0.0.1.
   at once, with no simulation and no controller (``experiments.echo``; UDP: a blocking
   ``recvfrom`` loop; Zenoh: a subscriber callback that publishes the answer, the sockets and
   threads the fronts use; zenoh_tls: the same with mutual TLS and the access control, this
-  process as role server, the echo as role daemon). It is what the machine and the transport cost by themselves: the real-time figures cannot
-  beat it.
+  process as role server, the echo as role daemon). It is what the machine and the transport
+  cost by themselves: the real-time figures cannot beat it.
 """
 
 from __future__ import annotations
