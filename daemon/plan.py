@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import re
 from dataclasses import dataclass
@@ -21,6 +22,8 @@ from daemon.gate import DEFAULT_MAX_IN_ROW
 from daemon.loop import ON_LIMIT
 from daemon.safety import DEFAULT_RATE
 from protocol import keys
+
+log = logging.getLogger("daemon")
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "experiments" / "configs"
 DEFAULT_TRACE_CAPACITY = 120_000  # trace rows when the run is unbounded (120 s at 1 kHz)
@@ -204,5 +207,8 @@ def zenoh_plan(args: argparse.Namespace) -> tuple[str, dict[str, Any] | None]:
     if tls is not None and not locator.startswith("tls/"):
         raise ConfigError("endpoint", f"{args.endpoint!r}: with --tls the locator is "
                                       "tls/HOST:PORT")
-    return url, zenoh_config.session_dict("peer", connect=locator, tls_dir=tls,
-                                          role="daemon" if tls is not None else None, user=user)
+    d = zenoh_config.session_dict("peer", connect=locator, tls_dir=tls,
+                                  role="daemon" if tls is not None else None, user=user)
+    for what in zenoh_config.weakened(d) if tls is not None else ():
+        log.warning("--zenoh-config %s: %s", user, what)
+    return url, d

@@ -86,6 +86,7 @@ class ZenohLog:
         sys.stdout = os.fdopen(self._stdout, "w", buffering=1, closefd=False)
         self._fd = r
         threading.Thread(target=self._read, name="zenoh-log", daemon=True).start()
+        os.environ.setdefault("NO_COLOR", "1")  # plain lines: less to write and to strip
         user = os.environ.get("RUST_LOG")
         if user:
             os.environ["RUST_LOG"] = f"{user},{FILTER}"
@@ -111,6 +112,8 @@ class ZenohLog:
 
     def feed(self, raw: bytes) -> None:
         """Count one line of zenoh's log (public for tests)."""
+        if b" is authorized to " in raw:  # the interceptor's line for every allowed message
+            return
         line = _ANSI.sub(b"", raw).rstrip()
         if not line:
             return

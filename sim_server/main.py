@@ -185,6 +185,9 @@ def main(args: argparse.Namespace) -> int:
         except ConfigError as e:
             print(f"{PROG}: --{e.field.split('.')[0]}: {e}", file=sys.stderr)
             return 2
+        for what in zenoh_config.weakened(config) if args.tls is not None else ():
+            print(f"{PROG}: warning: --zenoh-config {args.zenoh_config}: {what}",
+                  file=sys.stderr, flush=True)
         if secure:  # refused links and denied commands, counted from zenoh's own log
             zenoh_log = ZenohLog(prefix=f"{PROG}: zenoh").start()
         try:
