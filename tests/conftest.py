@@ -1,4 +1,5 @@
-"""Shared fixtures: the nominal model, a seeded random generator, and experiment 1 over FRI."""
+"""Shared fixtures: the nominal model, a seeded random generator, experiment 1 over FRI, and
+TLS certificate directories (``eava certs init``: ours, and another CA's)."""
 
 from __future__ import annotations
 
@@ -30,3 +31,23 @@ def exp1_over_fri():
     from experiments.transport import run_over_transport
 
     return run_over_transport(load("exp1"), "ca-eava", "fri", duration=10.0)
+
+
+@pytest.fixture(scope="session")
+def certs(tmp_path_factory: pytest.TempPathFactory):
+    """A certificate directory of ``eava certs init`` (a CA, one certificate per role)."""
+    from experiments.certs import init
+
+    d = tmp_path_factory.mktemp("tls") / "certs"
+    init(d)
+    return d
+
+
+@pytest.fixture(scope="session")
+def other_ca(tmp_path_factory: pytest.TempPathFactory):
+    """Another CA's directory: its certificates are not ours."""
+    from experiments.certs import init
+
+    d = tmp_path_factory.mktemp("other-ca") / "certs"
+    init(d)
+    return d

@@ -12,26 +12,11 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from experiments.certs import init
 from experiments.transport import free_port
 from protocol import keys, zenoh_config
 from protocol.errors import ConfigError
 
 WAIT = 10.0  # [s] upper bound on any wait; a pass takes well under a second
-
-
-@pytest.fixture(scope="module")
-def certs(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    d = tmp_path_factory.mktemp("certs") / "tls"
-    init(d)
-    return d
-
-
-@pytest.fixture(scope="module")
-def other_ca(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    d = tmp_path_factory.mktemp("other") / "tls"
-    init(d)
-    return d
 
 
 def _value(config: zenoh.Config, key: str) -> object:

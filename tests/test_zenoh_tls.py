@@ -20,7 +20,6 @@ import pytest
 import zenoh
 from simproc import SimProcess
 
-from experiments.certs import init
 from experiments.config import load
 from experiments.runner import run_experiment
 from experiments.transport import free_port, run_over_transport
@@ -31,20 +30,6 @@ DURATION = 2.0  # [s] of exp1; over TLS in lockstep ~3-6 s wall here
 WAIT = 20.0
 FIELDS = ("t", "q", "dq", "q_d", "s", "tau", "tau_cmd", "E", "E_star", "sigma", "y_tilde", "psi",
           "psi_star", "pi_hat", "tau_ext")
-
-
-@pytest.fixture(scope="module")
-def certs(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    d = tmp_path_factory.mktemp("tls") / "certs"
-    init(d)
-    return d
-
-
-@pytest.fixture(scope="module")
-def other_ca(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    d = tmp_path_factory.mktemp("other") / "certs"
-    init(d)
-    return d
 
 
 @pytest.fixture(scope="module")
