@@ -26,6 +26,7 @@ import fcntl
 import os
 import re
 import sys
+import termios
 import threading
 import time
 from collections import Counter
@@ -63,6 +64,9 @@ class ZenohLog:
         self._logged: set[tuple[bytes, ...]] = set()
         self._fd = -1
         self._stdout = -1
+        self._wake = threading.Event()  # cuts the reader's batching sleep short
+        self._in_read = False  # the reader waits in os.read (it has fed all it read)
+        self._reads = 0
 
     # --- start -------------------------------------------------------------------------------
 
@@ -99,16 +103,38 @@ class ZenohLog:
     def _read(self) -> None:
         pending = b""
         while True:
+            self._in_read = True
             try:
                 chunk = os.read(self._fd, 1 << 16)
             except OSError:
                 return
+            finally:
+                self._reads += 1
+                self._in_read = False
             if not chunk:
                 return
             *lines, pending = (pending + chunk).split(b"\n")
             for line in lines:
                 self.feed(line)
-            time.sleep(BATCH_S if len(chunk) < (1 << 15) else 0)
+            self._wake.wait(BATCH_S if len(chunk) < (1 << 15) else 0)
+            self._wake.clear()
+
+    def _settle(self, timeout_s: float = 1.0) -> None:
+        """Let the reader take in what zenoh has written so far (so counts are complete): done
+        when the pipe is empty and the reader waits in ``read`` with nothing new read."""
+        if self._fd < 0:
+            return
+        end = time.monotonic() + timeout_s
+        buf = bytearray(4)
+        while time.monotonic() < end:
+            self._wake.set()
+            reads = self._reads
+            fcntl.ioctl(self._fd, termios.FIONREAD, buf)
+            if int.from_bytes(buf, sys.byteorder) == 0 and self._in_read:
+                time.sleep(0.002)
+                if self._in_read and self._reads == reads:
+                    return
+            time.sleep(0.001)
 
     def feed(self, raw: bytes) -> None:
         """Count one line of zenoh's log (public for tests)."""
@@ -165,7 +191,9 @@ class ZenohLog:
     # --- what was counted ------------------------------------------------------------------------
 
     def counts(self) -> dict[str, Any]:
-        """refused_links, denied_total, denied (per message and key), by_peer."""
+        """refused_links, denied_total, denied (per message and key), by_peer: all that zenoh
+        had written when called."""
+        self._settle()
         with self._lock:
             return {"refused_links": self._refused, "denied_total": sum(self._denied.values()),
                     "denied": dict(self._denied), "by_peer": dict(self._by_peer)}

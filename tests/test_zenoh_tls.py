@@ -231,3 +231,30 @@ def test_bad_tls_or_zenoh_config_input_exits_2_at_start_up_naming_it(
                        text=True, timeout=120)
     assert p.returncode == 2, p.stderr[-2000:]
     assert re.search(message, p.stderr), p.stderr[-2000:]
+
+
+def test_a_zenoh_config_file_is_merged_over_the_defaults_of_the_server(
+    certs: Path, tmp_path: Path
+) -> None:
+    """The file's listen endpoint replaces --listen's; TLS and the access control stay (an
+    observer there receives state), and a file that turned them off would be warned about."""
+    given, merged = free_port(), free_port()
+    site = tmp_path / "site.json5"
+    site.write_text(f"// a site's own setup\n{{listen: {{endpoints: ['tls/127.0.0.1:{merged}']}},"
+                    " scouting: {gossip: {enabled: false}}}")
+    sim = SimProcess("--scenario", str(load("exp1").source), "--lockstep", "--tls", str(certs),
+                     "--listen", f"tls/127.0.0.1:{given}", "--zenoh-config", str(site))
+    observer = None
+    try:
+        sim.wait_ready()
+        observer = Observer(certs, f"tls/127.0.0.1:{merged}")
+        _wait(lambda: observer.sent >= 5, "no state on the file's endpoint")
+        sim.proc.send_signal(signal.SIGTERM)
+        summary = sim.summary(timeout=WAIT)
+    finally:
+        if observer is not None:
+            observer.close()
+        sim.kill()
+    assert not any("warning: --zenoh-config" in ln for ln in sim.stderr)
+    assert summary["security"]["denied"].get("Put eava/lwr/command", 0) > 0
+    assert summary["commands"] == 0
