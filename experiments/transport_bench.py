@@ -2,7 +2,8 @@
 FRI 1.x, with `eava sim` and `eava daemon` as two processes on 127.0.0.1.
 
 - lockstep_speed.<transport>: simulated seconds per wall second of the server's cycle loop in
-  lockstep (experiment 1, CA+eAVA), process start-up excluded;
+  lockstep (experiment 1, CA+eAVA), process start-up excluded; ``zenoh_tls`` is Zenoh with
+  mutual TLS and the access control (``--tls``, certificates of a fresh ``eava certs init``);
 - realtime.<transport>: the server at 1 kHz on absolute deadlines for ``seconds``, the daemon
   on the experiment's task with a 1 s approach (so that a fall-back to MON re-enters):
   in_time_fraction (cycles answered before the next cycle, counted from the first answer),
@@ -13,12 +14,13 @@ FRI 1.x, with `eava sim` and `eava daemon` as two processes on 127.0.0.1.
   stayed_in_cmd: the box, once in CMD, never left it and the run lasted ``seconds``;
 - realtime.fri_exp2b: the same over FRI with experiment 2b (all seven links adapting, the
   heaviest step), for the box's verdict: ``stayed_in_cmd``;
-- realtime_floor.{udp,zenoh}: the same figures for a bare echo: this process sends a payload of
-  the state's size at 1 kHz on the server's clock and another process sends one back at once,
-  with no simulation and no controller (``experiments.echo``; UDP: a blocking ``recvfrom`` loop;
-  Zenoh: a subscriber callback that publishes the answer, the sockets and threads the fronts
-  use). It is what the machine and the transport cost by themselves: the real-time figures cannot
-  beat it.
+- realtime_floor.{udp,zenoh,zenoh_tls}: the same figures for a bare echo: this process sends a
+  payload of the state's size at 1 kHz on the server's clock and another process sends one back
+  at once, with no simulation and no controller (``experiments.echo``; UDP: a blocking
+  ``recvfrom`` loop; Zenoh: a subscriber callback that publishes the answer, the sockets and
+  threads the fronts use; zenoh_tls: the same with mutual TLS and the access control, this
+  process as role server, the echo as role daemon). It is what the machine and the transport
+  cost by themselves: the real-time figures cannot beat it.
 """
 
 from __future__ import annotations
@@ -43,8 +45,27 @@ PERIOD_US = 1000.0
 REENTRY_APPROACH_S = 1.0  # the real-time runs' task approach [s] (see ``realtime``)
 
 
+TRANSPORTS = ("zenoh", "zenoh_tls", "fri")
+_certs: list[Path] = []
+
+
+def _wire(transport: str) -> tuple[str, Path | None]:
+    """(the transport of the processes, the certificate directory or None) for a bench name:
+    ``zenoh_tls`` is Zenoh with ``--tls`` (certificates made once per process)."""
+    if transport != "zenoh_tls":
+        return transport, None
+    if not _certs:
+        from experiments.certs import init
+
+        d = Path(tempfile.mkdtemp(prefix="eava-bench-certs-")) / "certs"
+        init(d)
+        _certs.append(d)
+    return "zenoh", _certs[0]
+
+
 def lockstep_speed(transport: str, seconds: float = 4.0) -> float:
-    r = run_over_transport(load("exp1"), "ca-eava", transport, duration=seconds)
+    wire, tls = _wire(transport)
+    r = run_over_transport(load("exp1"), "ca-eava", wire, duration=seconds, tls=tls)
     server = r.metrics["server"]
     return float(server["t_s"]) / float(server["wall_s"])
 
@@ -67,7 +88,7 @@ def realtime(transport: str, seconds: float = 30.0, experiment: str = "exp1") ->
     dmn = [sys.executable, "-m", "experiments.cli", "daemon", "--controller", "ca-eava",
            "--config", str(daemon_cfg), "--duration", f"{seconds + 60}", "--on-leave-cmd", "wait",
            "--watchdog", "0.5", "--summary", str(work / "daemon.json")]
-    sim_wire, d_wire = wire_args(transport)
+    sim_wire, d_wire = wire_args(*_wire(transport))
     sim += sim_wire
     dmn += d_wire
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -137,7 +158,10 @@ STATE_BYTES = {"udp": 916, "zenoh": 260}  # an FRI MSR; a msgpack JointState
 
 
 def realtime_floor(transport: str, seconds: float = 10.0) -> dict[str, Any]:
-    """1 kHz ping-pong with a bare echo process over ``transport`` ("udp" or "zenoh")."""
+    """1 kHz ping-pong with a bare echo process over ``transport`` ("udp", "zenoh", or
+    "zenoh_tls": this process as role server, the echo as role daemon, mutual TLS and the access
+    control)."""
+    transport, tls = _wire(transport)
     import select
     import socket
     import threading
@@ -154,11 +178,14 @@ def realtime_floor(transport: str, seconds: float = 10.0) -> dict[str, Any]:
         import zenoh
 
         from experiments.transport import free_port
-        from protocol import keys
+        from protocol import keys, zenoh_config
 
-        locator = f"tcp/127.0.0.1:{free_port()}"
-        session = zenoh.open(keys.zenoh_config("peer", listen=[locator]))
+        locator = f"{'tcp' if tls is None else 'tls'}/127.0.0.1:{free_port()}"
+        session = zenoh.open(zenoh_config.session_config(
+            "peer", listen=[locator], tls_dir=tls, role=None if tls is None else "server"))
         echo_cmd.append(locator)
+        if tls is not None:
+            echo_cmd += ["--tls", str(tls)]
     echo = subprocess.Popen(echo_cmd, stdout=subprocess.PIPE, text=True, env=env, cwd=root)
     try:
         assert echo.stdout is not None
@@ -241,17 +268,17 @@ def run(res: dict[str, Any], seconds: float = 60.0) -> dict[str, Any]:
     """The transport part of ``eava bench``."""
     out: dict[str, Any] = {"lockstep_speed": dict(res.get("lockstep_speed", {})), "realtime": {},
                            "realtime_floor": {}}
-    for tr in ("zenoh", "fri"):
+    for tr in TRANSPORTS:
         out["lockstep_speed"][tr] = lockstep_speed(tr)
         out["realtime"][tr] = realtime(tr, seconds)
     out["realtime"]["fri_exp2b"] = realtime("fri", seconds, "exp2b")  # all 7 links adapt
-    for tr in ("udp", "zenoh"):
+    for tr in ("udp", "zenoh", "zenoh_tls"):
         out["realtime_floor"][tr] = realtime_floor(tr, seconds)
     return out
 
 
 if __name__ == "__main__":
     secs = float(sys.argv[1]) if len(sys.argv) > 1 else 10.0
-    what = sys.argv[2:] or ["zenoh", "fri"]
+    what = sys.argv[2:] or list(TRANSPORTS)
     print(json.dumps({t: realtime_floor(t.removeprefix("floor-"), secs) if t.startswith("floor-")
                       else realtime(t, secs) for t in what}, indent=2))
