@@ -1,7 +1,7 @@
 """Paper-style figures and a markdown report from run directories (trace.npz + metrics.json).
 
 Runs of one experiment are compared side by side, as in Figs. 3–6 of the paper: tracking error
-norm ‖q̃‖, commanded torque norm ‖τ‖, E* and σ per joint, ψ*, m̂ of the adapted links against the
+norm ‖q̃‖ and |q̃_j| per joint (with a table of each joint's largest error over the last 4 s), commanded torque norm ‖τ‖, E* and σ per joint, ψ*, m̂ of the adapted links against the
 true mass, ΔD_M. ``eava report RUN_DIR... [--out DIR]`` calls ``main``.
 """
 
@@ -35,6 +35,10 @@ METRIC_KEYS = (
     "stopped",
     "rms_q_err",
     "rms_q_err_first_4s",
+    "rms_q_err_arm",
+    "rms_q_err_wrist",
+    "rms_q_err_arm_first_4s",
+    "rms_q_err_wrist_first_4s",
     "final_q_err",
     "mass_err_initial",
     "mass_err_final",
@@ -176,6 +180,36 @@ def _fig_tracking(runs: Sequence[Run], path: Path) -> str:
     return _save(fig, path)
 
 
+def _fig_joint_errors(runs: Sequence[Run], path: Path) -> str:
+    """|q̃_j| per joint (one panel per joint A1 … A6), every run overlaid."""
+    fig = Figure(figsize=(10, 5.6))
+    axes = fig.subplots(2, 4, sharex=True)
+    for j, ax in enumerate(axes.flat[:N_JOINTS]):
+        for i, run in enumerate(runs):
+            tr = run.trace
+            ax.plot(tr["t"], np.abs(tr["q"][:, j] - tr["q_d"][:, j]),
+                    color=_RUN_COLORS[i % len(_RUN_COLORS)], lw=1, label=run.label)
+        group = "arm" if j < 4 else "wrist"
+        ax.set(title=f"{JOINT_NAMES[j]} ({group})", ylabel="|q̃| [rad]")
+        ax.grid(alpha=0.3)
+    for ax in axes[1]:
+        ax.set_xlabel("t [s]")
+    axes.flat[N_JOINTS].set_visible(False)
+    axes.flat[0].legend(fontsize=6)
+    return _save(fig, path)
+
+
+def joint_error_table(runs: Sequence[Run], window: float = 4.0) -> str:
+    """Markdown table: per run, max |q̃_j| [rad] over the last ``window`` seconds, per joint."""
+    lines = ["| run | " + " | ".join(JOINT_NAMES) + " |", "|" + "---|" * (N_JOINTS + 1)]
+    for run in runs:
+        t, e = run.trace["t"], np.abs(run.trace["q"] - run.trace["q_d"])
+        rows = t >= t[-1] - window + 0.5 * (t[1] - t[0] if len(t) > 1 else 0.0)
+        cells = [_cell(float(v)) for v in e[rows].max(axis=0)]
+        lines.append(f"| {run.name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def _fig_torque(runs: Sequence[Run], path: Path) -> str:
     fig = Figure(figsize=(7, 3.2))
 
@@ -288,6 +322,7 @@ def experiment_figures(runs: Sequence[Run], out_dir: Path, prefix: str) -> list[
     """Write the figures comparing ``runs`` (one experiment); returns their file names."""
     names = [
         _fig_tracking(runs, out_dir / f"{prefix}_q_err.png"),
+        _fig_joint_errors(runs, out_dir / f"{prefix}_q_err_joints.png"),
         _fig_torque(runs, out_dir / f"{prefix}_tau.png"),
     ]
     if any("E_star" in r.trace or "sigma" in r.trace for r in runs):
@@ -322,6 +357,7 @@ def make_report(run_dirs: Sequence[Path], out_dir: Path) -> Path:
     md.append(metrics_table([r.metrics for r in runs], runs=[r.name for r in runs]))
     for exp, exp_runs in by_exp.items():
         md += [f"## {exp}", "", "Controllers: " + ", ".join(r.label for r in exp_runs), ""]
+        md += ["max |q̃_j| [rad] over the last 4 s:", "", joint_error_table(exp_runs)]
         for name in experiment_figures(exp_runs, out_dir, _slug(exp)):
             md += [f"![{name}]({name})", ""]
     path = out_dir / "report.md"

@@ -56,7 +56,7 @@ def _num(
 _KEYS = {
     "K", "K_g", "K_sigma_low", "gamma", "kappa", "q_check", "nu", "nu_star", "psi_bar_sqrt", "a",
     "T_filter", "T_psi", "y_bar", "Q", "sigma0", "sigma_floor", "v_g", "adapt_links",
-    "initial_mass_scale", "dt",
+    "initial_mass_scale", "dt", "rotor_inertia", "H_floor",
 }
 
 
@@ -89,12 +89,24 @@ class ControllerConfig:
     adapt_mask: np.ndarray
     initial_mass_scale: np.ndarray
     dt: float = DT
+    # Departures from the paper (off by default; README "Choices where the paper is silent"):
+    # rotor_inertia [kg m^2] per joint, a known diagonal inertia B added to M_hat in H and in the
+    # feedforward (tau += B ddq_r) and taken out of y (y = filtered tau - B ddq); H_floor
+    # [kg m^2]: H = K^1/2 (M_hat + B + D) K^1/2 with D >= 0 diagonal raising every diagonal
+    # entry of M_hat + B to at least H_floor.
+    rotor_inertia: np.ndarray = field(default_factory=lambda: np.zeros(N_JOINTS))
+    H_floor: float = 0.0
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     @property
     def adapts(self) -> bool:
         """Whether parameters adapt (all but AVA)."""
         return self.kind != "ava" and self.gamma > 0 and bool(self.adapt_mask.any())
+
+    @property
+    def departs(self) -> bool:
+        """Whether an option beyond the paper is on (rotor_inertia or H_floor)."""
+        return bool(np.any(self.rotor_inertia > 0.0)) or self.H_floor > 0.0
 
     @property
     def blends(self) -> bool:
@@ -192,6 +204,8 @@ class ControllerConfig:
             adapt_mask=mask,
             initial_mass_scale=_vec(d, "initial_mass_scale", p, 1.0, positive=True),
             dt=_num(d, "dt", p, DT, 0.0, 0.1),
+            rotor_inertia=_vec(d, "rotor_inertia", p, 0.0, positive=False),
+            H_floor=_num(d, "H_floor", p, 0.0, 0.0, lo_open=False),
             raw=dict(d),
         )
 

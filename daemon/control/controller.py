@@ -8,6 +8,11 @@
 - CA+AVA: composite adaptation and blending with a = 0.
 - CA+eAVA: composite adaptation and blending with the uncertainty measure (a > 0).
 Adaptation: natural law (eq. 6) driven by l = Y_r^T s + kappa W^T y_tilde (eq. 15).
+
+Two options beyond the paper, off by default (``cfg.departs``), run on the numpy reference path
+only: a known rotor inertia B (diagonal, per joint), tau = Y_r pi_hat + B ddq_r - H s with
+H = K^1/2 (M_hat + B + D) K^1/2 and y from tau - B ddq; and a floor on H's diagonal (D >= 0
+raises each diagonal entry of M_hat + B to cfg.H_floor).
 """
 
 from __future__ import annotations
@@ -66,7 +71,12 @@ class AdaptiveController:
         self._q_identity = bool(np.all(cfg.Q == 1.0))
         self._kappa = np.array(cfg.kappa)  # 0-d: numpy takes it faster than a Python float
         self.diag = Diagnostics()
-        if jit.ENABLED:  # the compiled components; with K = k I the fused step (compiled.py)
+        self._rotor = np.array(cfg.rotor_inertia, dtype=float)
+        self._has_rotor = bool(np.any(self._rotor > 0.0))
+        self._h_floor = float(cfg.H_floor)
+        self._dq_prev: np.ndarray | None = None
+        compiled_ok = jit.ENABLED and not cfg.departs  # the options live in the reference only
+        if compiled_ok:  # the compiled components; with K = k I the fused step (compiled.py)
             from daemon.control import compiled
 
             self._classes: tuple[type, type, type] = (
@@ -75,7 +85,7 @@ class AdaptiveController:
         else:  # the reference
             self._classes = (NaturalAdaptation, Blending, FilteredRegressor)
         self.reset()
-        if jit.ENABLED and self._k_uniform is not None:
+        if compiled_ok and self._k_uniform is not None:
             self._model, self._data = self.nominal.model, self.nominal.data
             self._pin_in = np.zeros((3, N_JOINTS))  # v1, half_acc, v2: the inputs of Y_H
             self._v1, self._half_acc, self._v2 = self._pin_in
@@ -109,6 +119,7 @@ class AdaptiveController:
         self.filtered = filtered_cls(self.regressors, cfg.T_filter, cfg.dt, substep=cfg.dt)
         self.nominal.set_parameters(self.adaptation.pi_hat)
         self._tau_prev = np.zeros(N_JOINTS)
+        self._dq_prev = None
 
     def skip_filter_sample(self) -> None:
         """The next tick takes no W/y sample over its span (the robot held the arm meanwhile,
@@ -140,7 +151,13 @@ class AdaptiveController:
         blending = self.blending
         pi_hat = adaptation.pi_hat
         filt = self.filtered
-        filt.update(q, dq, self._tau_prev if tau_applied is None else tau_applied, dt)
+        tau_in = self._tau_prev if tau_applied is None else tau_applied
+        if self._has_rotor:  # y of the links alone: the applied torque minus B ddq of the span
+            dq_prev = self._dq_prev
+            if dq_prev is not None:
+                tau_in = tau_in - self._rotor * (dq - dq_prev) / dt
+            self._dq_prev = np.array(dq, dtype=float)
+        filt.update(q, dq, tau_in, dt)
         W, y = filt.W, filt.y
         y_tilde = W.dot(pi_hat)
         y_tilde -= y  # prediction error
@@ -153,7 +170,7 @@ class AdaptiveController:
         s = dq - dq_r
         d = self.diag
         d.pi_hat = pi_hat.copy()
-        k = self._k_uniform
+        k = self._k_uniform if not self.cfg.departs else None
         if k is not None:  # (13) with H = k M_hat, folded into one regressor (no M_hat needed)
             if adaptation.active:
                 y_h, yr_s = self.regressors.slotine_li_with_feedback(q, dq, dq_r, ddq_r, s, k)
@@ -166,7 +183,12 @@ class AdaptiveController:
                 self.nominal.set_parameters(pi_hat, adaptation.links)
             m_hat = self.nominal.mass_matrix(q)
             ks = self._k_sqrt
-            tau = y_r.dot(pi_hat) - ks * m_hat.dot(ks * s)
+            tau = y_r.dot(pi_hat)
+            if cfg.departs:  # the options (module docstring)
+                tau += self._rotor * ddq_r
+                diag = np.diag(m_hat) + self._rotor
+                m_hat[np.diag_indices(N_JOINTS)] = np.maximum(diag, self._h_floor)
+            tau -= ks * m_hat.dot(ks * s)
             yr_s = s.dot(y_r)
         if adaptation.active:
             l = (y_tilde * self._kappa).dot(W)  # (15)
