@@ -1,8 +1,9 @@
 """Paper-style figures and a markdown report from run directories (trace.npz + metrics.json).
 
 Runs of one experiment are compared side by side, as in Figs. 3–6 of the paper: tracking error
-norm ‖q̃‖ and |q̃_j| per joint (with a table of each joint's largest error over the last 4 s), commanded torque norm ‖τ‖, E* and σ per joint, ψ*, m̂ of the adapted links against the
-true mass, ΔD_M. ``eava report RUN_DIR... [--out DIR]`` calls ``main``.
+norm ‖q̃‖ and |q̃_j| per joint (with a table of each joint's largest error over the last 4 s),
+commanded torque norm ‖τ‖, E* and σ per joint, ψ*, m̂ of the adapted links against the true
+mass, ΔD_M. ``eava report RUN_DIR... [--out DIR]`` calls ``main``.
 """
 
 from __future__ import annotations

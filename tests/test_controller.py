@@ -198,3 +198,69 @@ def test_restart_filters_forgets_the_history() -> None:
     assert not c.diag.y_tilde.any() and c.diag.psi == 0.0
     _run(c, 1, 1e-3, k0=501)
     assert np.abs(c.filtered.W).max() > 0
+
+
+# --- options beyond the paper (off by default; reference path only) ----------------------------
+
+B_ROTOR = np.array([0.01, 0.01, 0.005, 0.005, 0.002, 0.001, 0.001])
+
+
+def test_options_are_off_by_default() -> None:
+    cfg = ControllerConfig.from_dict(BASE, "ca-eava")
+    assert not cfg.departs and cfg.H_floor == 0.0 and not np.any(cfg.rotor_inertia)
+
+
+@pytest.mark.parametrize("over", [{"H_floor": 0.03}, {"rotor_inertia": list(B_ROTOR)}])
+def test_an_option_runs_the_numpy_reference(over: dict) -> None:
+    from daemon.control.ava import Blending
+    from daemon.control.natural import NaturalAdaptation
+    from daemon.control.regressors import FilteredRegressor
+
+    c = _ctrl("ca-eava", **over)
+    assert type(c.adaptation) is NaturalAdaptation and type(c.blending) is Blending
+    assert type(c.filtered) is FilteredRegressor
+    assert "step" not in vars(c)  # not the fused compiled step
+
+
+def test_rotor_inertia_and_h_floor_follow_their_closed_form(nominal, rng) -> None:
+    """With B and the floor h: tau = M q''_r + C q'_r + g + B q''_r - K (M + B + D) s, D_ii =
+    max(0, h - M_ii - B_i); M, C, g from Pinocchio (the oracle), CA's q'_r = -K q~."""
+    h = 0.03
+    c = _ctrl("ca", rotor_inertia=list(B_ROTOR), H_floor=h)
+    q = Q0 + rng.uniform(-0.1, 0.1, 7)
+    dq = rng.uniform(-0.5, 0.5, 7)
+    tau = c.step(0.0, q, dq)
+    M, C, g = _dynamics(nominal, q, dq)
+    dq_r, ddq_r = -10 * (q - Q0), -10 * dq
+    s = dq - dq_r
+    Mh = M + np.diag(B_ROTOR)
+    Mh[np.diag_indices(7)] = np.maximum(np.diag(Mh), h)
+    assert np.any(np.diag(M) + B_ROTOR < h)  # the floor is active on some joint (the wrist)
+    expected = M @ ddq_r + C @ dq_r + g + B_ROTOR * ddq_r - 10 * Mh @ s
+    np.testing.assert_allclose(tau, expected, atol=1e-9)
+
+
+def test_known_rotor_inertia_makes_the_prediction_error_vanish_on_a_plant_with_it() -> None:
+    """MuJoCo plant with armature B and the exact link parameters: y~ ~ 0 when the controller
+    knows B (y = filtered tau - B q''), and clearly not when it does not."""
+    from sim_server.plant import Plant
+    from sim_server.scenarios import PlantConfig
+
+    worst = {}
+    for known in (True, False):
+        plant = Plant(PlantConfig(armature=tuple(B_ROTOR)), q0=Q0)
+        over = {"rotor_inertia": list(B_ROTOR)} if known else {"H_floor": 1e-9}
+        cfg = ControllerConfig.from_dict({**BASE, **over, "gamma": 0.0}, "ca")
+        traj = Trajectory(Q0, np.full(7, 0.2), 3.0)
+        c = AdaptiveController(cfg, traj, pi0=plant.pi_true)
+        tau = np.zeros(7)
+        ratio = []
+        for k in range(300):
+            q, dq, _, _ = plant.measure()
+            tau = c.step(k * 1e-3, q, dq, tau)
+            plant.step(tau)
+            if k > 50:
+                ratio.append(np.linalg.norm(c.diag.y_tilde) / np.linalg.norm(c.diag.y))
+        worst[known] = max(ratio)
+    assert worst[True] < 1e-6
+    assert worst[False] > 100 * worst[True] and worst[False] > 1e-4

@@ -11,8 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from daemon.control.config import ControllerConfig
 from daemon.errors import ConfigError
-from experiments.config import BUILTIN, load
+from experiments.config import BUILTIN, CONFIG_DIR, load
 from experiments.runner import run_experiment
 
 TRACE_KEYS = {"t", "q", "dq", "q_d", "dq_d", "s", "tau", "E", "E_star", "sigma", "y_tilde",
@@ -94,3 +95,36 @@ def test_experiment_validation_names_the_field(mutate, field, tmp_path: Path) ->
     with pytest.raises(ConfigError) as e:
         load(f)
     assert e.value.field == field
+
+
+# Table I of the paper: K_i, K_g,i, K_sigma,i^l, gamma, kappa per experiment.
+TABLE_I = {
+    "exp1": (10, 1, 5, 0.3, 0.05),
+    "exp2a": (20, 2, 10, 0.3, 0.05),
+    "exp2b": (20, 2, 10, 0.05, 0.02),
+    "exp3": (10, 0.5, 5, 1.4, 0.02),
+}
+
+
+@pytest.mark.parametrize("name", sorted(TABLE_I))
+def test_experiment_files_carry_table_i_gains_and_no_option_beyond_the_paper(name: str) -> None:
+    c = load(name).controller
+    assert (c["K"], c["K_g"], c["K_sigma_low"], c["gamma"], c["kappa"]) == TABLE_I[name]
+    assert not ControllerConfig.from_dict(c, "ca-eava").departs
+
+
+VARIANTS = sorted((CONFIG_DIR / "variants").glob("*.json"))
+
+
+@pytest.mark.parametrize("path", VARIANTS, ids=[p.stem for p in VARIANTS])
+def test_a_variant_differs_from_its_experiment_only_in_the_named_options(path: Path) -> None:
+    variant = json.loads(path.read_text())
+    base_name = variant["name"].split("-", 1)[0]
+    base = json.loads((CONFIG_DIR / f"{base_name}.json").read_text())
+    rest = ("name", "description", "controller")
+    assert {k: v for k, v in variant.items() if k not in rest} == {
+        k: v for k, v in base.items() if k not in rest}
+    vc, bc = variant["controller"], base["controller"]
+    changed = {k for k in vc if vc[k] != bc.get(k)}
+    assert changed and changed <= {"H_floor", "rotor_inertia", "sigma_floor"}
+    assert set(base["controller"]) <= set(variant["controller"])

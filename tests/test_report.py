@@ -104,10 +104,18 @@ def report(runs: tuple, tmp_path_factory: pytest.TempPathFactory) -> Path:
     return make_report(runs[0], tmp_path_factory.mktemp("out"))
 
 
-def table_rows(markdown: str) -> list[list[str]]:
-    """Body rows of the first markdown table."""
-    lines = [ln for ln in markdown.splitlines() if ln.startswith("|")]
-    return [[c.strip() for c in ln.strip("|").split("|")] for ln in lines[2:]]
+def table_rows(markdown: str, which: int = 0) -> list[list[str]]:
+    """Body rows of the ``which``-th markdown table (0: the first)."""
+    tables: list[list[str]] = []
+    previous = False
+    for ln in markdown.splitlines():
+        is_row = ln.startswith("|")
+        if is_row and not previous:
+            tables.append([])
+        if is_row:
+            tables[-1].append(ln)
+        previous = is_row
+    return [[c.strip() for c in ln.strip("|").split("|")] for ln in tables[which][2:]]
 
 
 def test_make_report_writes_figures_and_markdown(report: Path) -> None:
@@ -115,7 +123,8 @@ def test_make_report_writes_figures_and_markdown(report: Path) -> None:
     assert report.name == "report.md"
     md = report.read_text()
     figures = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
-    expected = {"q_err", "tau", "E_star_sigma", "psi_star", "m_hat", "dDM", "tau_ext"}
+    expected = {"q_err", "q_err_joints", "tau", "E_star_sigma", "psi_star", "m_hat", "dDM",
+                "tau_ext"}
     assert {f.removeprefix("exp1_").removesuffix(".png") for f in figures} == expected
     for name in figures:
         png = out / name
@@ -136,6 +145,17 @@ def test_report_table_has_one_row_per_run_with_its_metrics(runs: tuple, report: 
         assert float(cells["rms_q_err"]) == pytest.approx(m["rms_q_err"], rel=1e-3)
         assert cells["limit_exceeded"] == ("yes" if m["limit_exceeded"] else "no")
         assert cells["rms_q_err_first_4s"] == "—"
+
+
+def test_report_lists_each_joints_largest_error_over_the_last_4s(runs: tuple,
+                                                                 report: Path) -> None:
+    """The synthetic error is 0.14 exp(-t / scale) on every joint over 4 s: its maximum over the
+    last 4 s is the value at t = 0, 0.14 rad, for every run and joint."""
+    run_dirs, _ = runs
+    rows = table_rows(report.read_text(), which=1)
+    assert [r[0] for r in rows] == [d.name for d in run_dirs]
+    for row in rows:
+        assert [float(c) for c in row[1:]] == pytest.approx([0.14] * 7, rel=1e-9)
 
 
 def test_metrics_table_formats_values() -> None:
