@@ -118,13 +118,19 @@ VARIANTS = sorted((CONFIG_DIR / "variants").glob("*.json"))
 
 @pytest.mark.parametrize("path", VARIANTS, ids=[p.stem for p in VARIANTS])
 def test_a_variant_differs_from_its_experiment_only_in_the_named_options(path: Path) -> None:
+    """A variant changes controller options beyond the paper (H_floor, rotor_inertia,
+    sigma_floor) and/or the plant's armature, nothing else."""
     variant = json.loads(path.read_text())
     base_name = variant["name"].split("-", 1)[0]
     base = json.loads((CONFIG_DIR / f"{base_name}.json").read_text())
-    rest = ("name", "description", "controller")
+    rest = ("name", "description", "controller", "plant")
     assert {k: v for k, v in variant.items() if k not in rest} == {
         k: v for k, v in base.items() if k not in rest}
+    vp, bp = variant["plant"], base["plant"]
+    assert {k: v for k, v in vp.items() if k != "armature"} == {
+        k: v for k, v in bp.items() if k != "armature"}
     vc, bc = variant["controller"], base["controller"]
-    changed = {k for k in vc if vc[k] != bc.get(k)}
-    assert changed and changed <= {"H_floor", "rotor_inertia", "sigma_floor"}
+    changed = {k for k in vc if vc[k] != bc.get(k)} | (
+        {"armature"} if vp["armature"] != bp["armature"] else set())
+    assert changed and changed <= {"H_floor", "rotor_inertia", "sigma_floor", "armature"}
     assert set(base["controller"]) <= set(variant["controller"])
