@@ -116,12 +116,13 @@ COMMANDS: dict[str, tuple[str, tuple[Callable, Callable] | None]] = {
     "bench": ("timing figures measured on this machine (controller step, loops, telemetry)",
               None),
     "sweep": ("parameter sweeps (controllers x a x seeds) in parallel, one report", None),
+    "claims": ("the paper's claims (exp1-exp3) checked on run directories, per seed", None),
     "estimate": ("an estimate file: per-link values against nominal, the payload it implies "
                  "(show), as an MJCF or URDF inertial (export)", None),
 }
 MODULES = {"report": "dashboards.report", "sim": "sim_server.main", "daemon": "daemon.main",
            "bench": "experiments.bench", "sweep": "experiments.sweep",
-           "estimate": "experiments.estimate_cli"}
+           "claims": "experiments.claims", "estimate": "experiments.estimate_cli"}
 
 
 def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:

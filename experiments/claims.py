@@ -1,0 +1,337 @@
+"""``eava claims``: the paper's claims about experiments 1-3, checked on run directories.
+
+    eava claims DIR... [--json]
+
+Every run directory below the DIRs (``metrics.json`` + ``trace.npz``, e.g. from ``eava sweep``)
+is grouped by (experiment, seed) and by controller: ``ca``, ``ava``, ``ca-ava``, ``ca-eava``
+(the tuned a of eq. 21) and ``ca-eava-a0.12``. Each claim of ``CLAIMS`` is a test on one group;
+it holds or fails per seed. A claim whose runs are missing in a group is skipped there. The
+experiment of a run is its ``experiment`` metric; a variant ``exp2a-h-floor`` counts as exp2a
+(its claims are listed under its own name). Windows are in seconds of controller time.
+
+Thresholds are ours where the paper's words are qualitative ("similar", "about twice"); each
+claim's text says which.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+PUSH_WINDOW = (12.0, 16.0)  # exp3: the push (12-14 s) and its aftermath [s]
+SIMILAR = 1.5  # "similar": the larger of two figures at most 1.5 x the smaller
+EAVA_A_LOW = 0.12  # the a of exp3's "less compliance" remark
+
+
+@dataclass(frozen=True)
+class RunData:
+    """What a claim reads of one run: its metrics and a few trace arrays."""
+
+    metrics: dict[str, Any]
+    t: np.ndarray
+    q_err: np.ndarray  # (N, 7) q - q_d [rad]
+    m7_err: np.ndarray  # (N,) |m_hat_7 - m_7| [kg]
+
+    def rms_window(self, t0: float, t1: float) -> float:
+        """RMS of ||q~|| over t0 <= t < t1 [rad] (nan if no tick falls in it)."""
+        rows = (self.t >= t0) & (self.t < t1)
+        if not rows.any():
+            return math.nan
+        return float(np.sqrt(np.mean(np.sum(self.q_err[rows] ** 2, axis=1))))
+
+    def time_to_mass_fraction(self, fraction: float) -> float:
+        """First time [s] at which |m_hat_7 - m_7| falls below ``fraction`` of its initial value
+        (inf if never)."""
+        below = np.flatnonzero(self.m7_err <= fraction * self.m7_err[0])
+        return float(self.t[below[0]]) if len(below) else math.inf
+
+
+Group = dict[str, RunData]  # controller key -> run
+Check = Callable[[Group], tuple[bool, str]]
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One statement of the paper: id, experiment, the paper's words, the runs it needs, and
+    the test (holds, our figure)."""
+
+    id: str
+    experiment: str
+    statement: str
+    needs: tuple[str, ...]
+    check: Check
+
+
+def _m(g: Group, c: str, key: str) -> float:
+    v = g[c].metrics.get(key)
+    return math.nan if v is None else float(v)
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.3g}"
+
+
+def _peak_torque_ca_largest(g: Group) -> tuple[bool, str]:
+    ca = _m(g, "ca", "max_tau_norm")
+    others = {c: _m(g, c, "max_tau_norm") for c in ("ava", "ca-ava", "ca-eava")}
+    return ca > max(others.values()), (
+        f"max ‖τ‖ CA {_fmt(ca)} Nm; AVA-based {_fmt(min(others.values()))}–"
+        f"{_fmt(max(others.values()))} Nm")
+
+
+def _steady_error_ca_smaller_than_ava(g: Group) -> tuple[bool, str]:
+    ava = _m(g, "ava", "final_q_err")
+    ca_based = [_m(g, c, "final_q_err") for c in ("ca", "ca-ava", "ca-eava")]
+    return max(ca_based) <= 0.25 * ava, (
+        f"final ‖q̃‖ CA-based {_fmt(min(ca_based))}–{_fmt(max(ca_based))} rad, AVA {_fmt(ava)} rad")
+
+
+def _estimates_good_and_comparable(g: Group) -> tuple[bool, str]:
+    errs = [_m(g, c, "mass_err_final") for c in ("ca", "ca-ava", "ca-eava")]
+    init = _m(g, "ca", "mass_err_initial")
+    ok = max(errs) <= 0.1 * init and max(errs) <= SIMILAR * min(errs)
+    return ok, f"mass error {_fmt(init)} → {_fmt(min(errs))}–{_fmt(max(errs))} kg"
+
+
+def _eava_beats_ava_overall(g: Group) -> tuple[bool, str]:
+    e, a = _m(g, "ca-eava", "rms_q_err"), _m(g, "ca-ava", "rms_q_err")
+    return e < a, f"RMS ‖q̃‖ CA+eAVA {_fmt(e)} rad, CA+AVA {_fmt(a)} rad"
+
+
+def _blending_keeps_convergence_rate(g: Group) -> tuple[bool, str]:
+    t = {c: g[c].time_to_mass_fraction(0.2) for c in ("ca", "ca-ava", "ca-eava")}
+    ok = max(t["ca-ava"], t["ca-eava"]) <= 1.25 * t["ca"]
+    return ok, ("time to 80 % mass-error reduction: CA " + _fmt(t["ca"]) + " s, CA+AVA "
+                + _fmt(t["ca-ava"]) + " s, CA+eAVA " + _fmt(t["ca-eava"]) + " s")
+
+
+def _ca_cannot_start(g: Group) -> tuple[bool, str]:
+    m = g["ca"].metrics
+    ok = bool(m.get("stopped")) and bool(m.get("limit_exceeded")) and m["duration_s"] <= 0.01
+    return ok, f"CA stopped after {_fmt(1e3 * m['duration_s'])} ms, max ‖τ‖ " \
+               f"{_fmt(m['max_tau_norm'])} Nm"
+
+
+def _eava_beats_ava_first_4s(g: Group) -> tuple[bool, str]:
+    e, a = _m(g, "ca-eava", "rms_q_err_first_4s"), _m(g, "ca-ava", "rms_q_err_first_4s")
+    ea = _m(g, "ca-eava", "rms_q_err_arm_first_4s")
+    aa = _m(g, "ca-ava", "rms_q_err_arm_first_4s")
+    return e < a, (f"RMS ‖q̃‖ 0–4 s CA+eAVA {_fmt(e)}, CA+AVA {_fmt(a)} rad "
+                   f"(arm A1, A2, E1, A3: {_fmt(ea)}, {_fmt(aa)})")
+
+
+def _ava_similar_after_first_round(g: Group) -> tuple[bool, str]:
+    end = float(g["ca-eava"].t[-1]) + 1e-9
+    e, a = g["ca-eava"].rms_window(4.0, end), g["ca-ava"].rms_window(4.0, end)
+    e4, a4 = g["ca-eava"].rms_window(0.0, 4.0), g["ca-ava"].rms_window(0.0, 4.0)
+    ok = max(e, a) <= SIMILAR * min(e, a) and a4 > SIMILAR * e4
+    return ok, f"RMS ‖q̃‖ after 4 s CA+eAVA {_fmt(e)}, CA+AVA {_fmt(a)} rad"
+
+
+def _ava_worst(g: Group) -> tuple[bool, str]:
+    ava = _m(g, "ava", "rms_q_err")
+    others = [c for c in ("ca-ava", "ca-eava", "ca") if c in g and not g[c].metrics["stopped"]]
+    worst_other = max(_m(g, c, "rms_q_err") for c in others)
+    return ava > worst_other, f"RMS ‖q̃‖ AVA {_fmt(ava)} rad, others ≤ {_fmt(worst_other)} rad"
+
+
+def _mass_error_reduced_80(g: Group) -> tuple[bool, str]:
+    init = _m(g, "ca-eava", "mass_err_initial")
+    red = [1.0 - _m(g, c, "mass_err_final") / init for c in ("ca-ava", "ca-eava")]
+    return min(red) >= 0.8, f"mass error reduced by {100 * min(red):.0f}–{100 * max(red):.0f} %"
+
+
+def _all_but_ava_similar(g: Group) -> tuple[bool, str]:
+    r = {c: _m(g, c, "rms_q_err") for c in ("ca", "ava", "ca-ava", "ca-eava")}
+    rest = [r["ca"], r["ca-ava"], r["ca-eava"]]
+    ok = max(rest) <= SIMILAR * min(rest) and r["ava"] > max(rest)
+    return ok, f"RMS ‖q̃‖ CA/CA+AVA/CA+eAVA {_fmt(min(rest))}–{_fmt(max(rest))}, AVA " \
+               f"{_fmt(r['ava'])} rad"
+
+
+def _ca_torque_twice_ava(g: Group) -> tuple[bool, str]:
+    ratio = _m(g, "ca", "max_tau_norm") / _m(g, "ava", "max_tau_norm")
+    return 1.5 <= ratio <= 2.5, f"max ‖τ‖ CA / AVA = {ratio:.2f}"
+
+
+def _sigma_does_not_grow(g: Group) -> tuple[bool, str]:
+    s = {c: _m(g, c, "max_sigma") for c in ("ca-ava", "ca-eava")}
+    return max(s.values()) <= 0.0101, (
+        f"max σ CA+AVA {_fmt(s['ca-ava'])}, CA+eAVA {_fmt(s['ca-eava'])} (σ(0) = 0.01)")
+
+
+def _blending_more_compliant(g: Group) -> tuple[bool, str]:
+    ca = _m(g, "ca", "rms_q_err")
+    b = [_m(g, c, "rms_q_err") for c in ("ca-ava", "ca-eava")]
+    return min(b) > ca, f"RMS ‖q̃‖ CA {_fmt(ca)}, CA+AVA/eAVA {_fmt(min(b))}–{_fmt(max(b))} rad"
+
+
+def _blending_less_drift(g: Group) -> tuple[bool, str]:
+    ca = _m(g, "ca", "param_drift")
+    b = [_m(g, c, "param_drift") for c in ("ca-ava", "ca-eava")]
+    return max(b) < ca, f"Σ ΔD_M CA {_fmt(ca)}, CA+AVA/eAVA {_fmt(min(b))}–{_fmt(max(b))}"
+
+
+def _eava_low_a_less_compliant_to_push(g: Group) -> tuple[bool, str]:
+    e = g["ca-eava-a0.12"].rms_window(*PUSH_WINDOW)
+    a = g["ca-ava"].rms_window(*PUSH_WINDOW)
+    return e < a, f"RMS ‖q̃‖ 12–16 s CA+eAVA (a = 0.12) {_fmt(e)}, CA+AVA {_fmt(a)} rad"
+
+
+ALL4 = ("ca", "ava", "ca-ava", "ca-eava")
+CLAIMS: tuple[Claim, ...] = (
+    Claim("1a", "exp1", "CA generates excessive control input (114 Nm); all approaches using "
+          "AVA or eAVA avoid high control input", ALL4, _peak_torque_ca_largest),
+    Claim("1b", "exp1", "all approaches using CA reach significantly smaller steady-state errors "
+          "than AVA (ours: ≤ 1/4 of AVA's)", ALL4, _steady_error_ca_smaller_than_ava),
+    Claim("1c", "exp1", "parameter adaptation of all CA approaches achieves a good and comparable "
+          "estimation accuracy (ours: ≤ 10 % of the initial error, within 1.5×)",
+          ("ca", "ca-ava", "ca-eava"), _estimates_good_and_comparable),
+    Claim("1d", "exp1", "CA+eAVA achieves a better overall performance than CA+AVA (RMS ‖q̃‖)",
+          ("ca-ava", "ca-eava"), _eava_beats_ava_overall),
+    Claim("1e", "exp1", "blending has no noticeable influence on the convergence rate of the "
+          "parameter errors (ours: time to 80 % reduction within 1.25× CA's)",
+          ("ca", "ca-ava", "ca-eava"), _blending_keeps_convergence_rate),
+    Claim("2a-1", "exp2a", "CA violates the actuator constraints and cannot be started",
+          ("ca",), _ca_cannot_start),
+    Claim("2a-2", "exp2a", "CA+eAVA prevents the performance degradation of the first round: "
+          "better than CA+AVA over the first 4 s (RMS ‖q̃‖)", ("ca-ava", "ca-eava"),
+          _eava_beats_ava_first_4s),
+    Claim("2a-3", "exp2a", "CA+AVA delivers similar tracking only after the first round (ours: "
+          "after 4 s within 1.5×, before 4 s worse by more than 1.5×)", ("ca-ava", "ca-eava"),
+          _ava_similar_after_first_round),
+    Claim("2a-4", "exp2a", "AVA shows the worst performance (RMS ‖q̃‖)", ("ava", "ca-ava",
+          "ca-eava"), _ava_worst),
+    Claim("2a-5", "exp2a", "all approaches with CA reduce the mass estimation errors by at least "
+          "80 %", ("ca-ava", "ca-eava"), _mass_error_reduced_80),
+    Claim("2b-1", "exp2b", "except AVA, all controllers achieve similar tracking performance "
+          "(ours: RMS ‖q̃‖ within 1.5×, AVA's larger)", ALL4, _all_but_ava_similar),
+    Claim("2b-2", "exp2b", "CA's maximum ‖τ‖ is around twice that with AVA (ours: 1.5–2.5×)",
+          ("ca", "ava"), _ca_torque_twice_ava),
+    Claim("2b-3", "exp2b", "the internal states σ do not grow during the transient",
+          ("ca-ava", "ca-eava"), _sigma_does_not_grow),
+    Claim("3a", "exp3", "with CA+AVA/eAVA the robot behaves more compliantly than with CA "
+          "(RMS ‖q̃‖ under the disturbances)", ("ca", "ca-ava", "ca-eava"),
+          _blending_more_compliant),
+    Claim("3b", "exp3", "AVA-based approaches feature less severe parameter drift (Σ ΔD_M)",
+          ("ca", "ca-ava", "ca-eava"), _blending_less_drift),
+    Claim("3c", "exp3", "CA+eAVA with a = 0.12 is less compliant under the human push than "
+          "CA+AVA (RMS ‖q̃‖, 12–16 s)", ("ca-ava", "ca-eava-a0.12"),
+          _eava_low_a_less_compliant_to_push),
+)
+
+
+# --- reading runs ---------------------------------------------------------------------------
+
+
+def controller_key(metrics: dict[str, Any]) -> str:
+    """``ca``, ``ava``, ``ca-ava``, ``ca-eava`` or ``ca-eava-aA`` (A other than the tuned a)."""
+    c = str(metrics["controller"])
+    a = float(metrics.get("a") or 0.0)
+    if c == "ca-eava" and abs(a - EAVA_A_LOW) < 1e-9:
+        return f"ca-eava-a{EAVA_A_LOW:g}"
+    if c == "ca-eava" and not 0.2 < a < 0.22:  # the tuned a of eq. 21 is 0.2148
+        return f"ca-eava-a{a:g}"
+    return c
+
+
+def load_run(run_dir: Path) -> RunData:
+    """The claim-relevant part of one run directory."""
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    with np.load(run_dir / "trace.npz") as z:
+        t, q, q_d = z["t"], z["q"], z["q_d"]
+        m7 = np.abs(z["pi_hat"][:, 60] - z["pi_true"][60])
+    return RunData(metrics, np.asarray(t), np.asarray(q - q_d), np.asarray(m7))
+
+
+def collect(dirs: Sequence[Path]) -> dict[tuple[str, int], Group]:
+    """(experiment, seed) -> controller key -> run, from every run directory below ``dirs``."""
+    groups: dict[tuple[str, int], Group] = {}
+    for root in dirs:
+        for mfile in sorted(Path(root).rglob("metrics.json")):
+            if not (mfile.parent / "trace.npz").is_file():
+                continue
+            run = load_run(mfile.parent)
+            key = (str(run.metrics["experiment"]), int(run.metrics.get("seed", 0)))
+            groups.setdefault(key, {})[controller_key(run.metrics)] = run
+    return groups
+
+
+def base_experiment(name: str) -> str:
+    """``exp2a-h-floor`` -> ``exp2a``."""
+    return name.split("-", 1)[0]
+
+
+@dataclass
+class Verdict:
+    """One claim on one experiment (a base experiment or a variant of it) over its seeds."""
+
+    claim: Claim
+    experiment: str
+    holds: list[bool]
+    figures: list[str]  # per seed, seed order
+
+    @property
+    def summary(self) -> str:
+        return f"{sum(self.holds)}/{len(self.holds)}"
+
+
+def evaluate(groups: dict[tuple[str, int], Group]) -> list[Verdict]:
+    """Every claim on every experiment that has its runs, seeds in ascending order."""
+    verdicts = []
+    experiments = sorted({e for e, _ in groups})
+    for claim in CLAIMS:
+        for exp in experiments:
+            if base_experiment(exp) != claim.experiment:
+                continue
+            holds, figures = [], []
+            for (e, _seed), group in sorted(groups.items()):
+                if e != exp or not all(c in group for c in claim.needs):
+                    continue
+                ok, fig = claim.check(group)
+                holds.append(bool(ok))
+                figures.append(fig)
+            if holds:
+                verdicts.append(Verdict(claim, exp, holds, figures))
+    return verdicts
+
+
+def markdown(verdicts: Sequence[Verdict]) -> str:
+    """The claims table: id, experiment, the paper's statement, our figure (first seed), holds
+    in how many seeds."""
+    lines = ["| claim | experiment | paper | ours (seed 0) | holds (seeds) |",
+             "|---|---|---|---|---|"]
+    for v in verdicts:
+        lines.append(f"| {v.claim.id} | {v.experiment} | {v.claim.statement} | {v.figures[0]} | "
+                     f"{v.summary} |")
+    return "\n".join(lines) + "\n"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The ``eava claims`` options."""
+    p.add_argument("dirs", nargs="+", type=Path, metavar="DIR",
+                   help="directories holding run directories (searched recursively)")
+    p.add_argument("--json", action="store_true", help="print JSON instead of markdown")
+
+
+def main(args: argparse.Namespace) -> int:
+    """Print the claims table (or JSON). 0 if at least one claim could be checked, 2 if none."""
+    verdicts = evaluate(collect(args.dirs))
+    if not verdicts:
+        print("eava claims: no runs with the controllers a claim needs", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps([{"claim": v.claim.id, "experiment": v.experiment,
+                           "statement": v.claim.statement, "holds": v.holds,
+                           "figures": v.figures} for v in verdicts], indent=2))
+    else:
+        print(markdown(verdicts), end="")
+    return 0
