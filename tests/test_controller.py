@@ -207,7 +207,7 @@ B_ROTOR = np.array([0.01, 0.01, 0.005, 0.005, 0.002, 0.001, 0.001])
 
 def test_options_are_off_by_default() -> None:
     cfg = ControllerConfig.from_dict(BASE, "ca-eava")
-    assert not cfg.departs and cfg.H_floor == 0.0 and not np.any(cfg.rotor_inertia)
+    assert not cfg.departs and not np.any(cfg.H_floor) and not np.any(cfg.rotor_inertia)
 
 
 @pytest.mark.parametrize("over", [{"H_floor": 0.03}, {"rotor_inertia": list(B_ROTOR)}])
@@ -224,9 +224,9 @@ def test_an_option_runs_the_numpy_reference(over: dict) -> None:
 
 def test_rotor_inertia_and_h_floor_follow_their_closed_form(nominal, rng) -> None:
     """With B and the floor h: tau = M q''_r + C q'_r + g + B q''_r - K (M + B + D) s, D_ii =
-    max(0, h - M_ii - B_i); M, C, g from Pinocchio (the oracle), CA's q'_r = -K q~."""
-    h = 0.03
-    c = _ctrl("ca", rotor_inertia=list(B_ROTOR), H_floor=h)
+    max(0, h_i - M_ii - B_i); M, C, g from Pinocchio (the oracle), CA's q'_r = -K q~."""
+    h = np.array([0.03] * 6 + [0.001])
+    c = _ctrl("ca", rotor_inertia=list(B_ROTOR), H_floor=list(h))
     q = Q0 + rng.uniform(-0.1, 0.1, 7)
     dq = rng.uniform(-0.5, 0.5, 7)
     tau = c.step(0.0, q, dq)
@@ -236,6 +236,7 @@ def test_rotor_inertia_and_h_floor_follow_their_closed_form(nominal, rng) -> Non
     Mh = M + np.diag(B_ROTOR)
     Mh[np.diag_indices(7)] = np.maximum(np.diag(Mh), h)
     assert np.any(np.diag(M) + B_ROTOR < h)  # the floor is active on some joint (the wrist)
+    assert np.any(np.diag(M) + B_ROTOR > h)  # and not on others
     expected = M @ ddq_r + C @ dq_r + g + B_ROTOR * ddq_r - 10 * Mh @ s
     np.testing.assert_allclose(tau, expected, atol=1e-9)
 

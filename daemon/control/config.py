@@ -92,10 +92,10 @@ class ControllerConfig:
     # Departures from the paper (off by default; README "Choices where the paper is silent"):
     # rotor_inertia [kg m^2] per joint, a known diagonal inertia B added to M_hat in H and in the
     # feedforward (tau += B ddq_r) and taken out of y (y = filtered tau - B ddq); H_floor
-    # [kg m^2]: H = K^1/2 (M_hat + B + D) K^1/2 with D >= 0 diagonal raising every diagonal
-    # entry of M_hat + B to at least H_floor.
+    # [kg m^2] per joint: H = K^1/2 (M_hat + B + D) K^1/2 with D >= 0 diagonal raising the
+    # diagonal entry i of M_hat + B to at least H_floor_i.
     rotor_inertia: np.ndarray = field(default_factory=lambda: np.zeros(N_JOINTS))
-    H_floor: float = 0.0
+    H_floor: np.ndarray = field(default_factory=lambda: np.zeros(N_JOINTS))
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     @property
@@ -106,7 +106,7 @@ class ControllerConfig:
     @property
     def departs(self) -> bool:
         """Whether an option beyond the paper is on (rotor_inertia or H_floor)."""
-        return bool(np.any(self.rotor_inertia > 0.0)) or self.H_floor > 0.0
+        return bool(np.any(self.rotor_inertia > 0.0)) or bool(np.any(self.H_floor > 0.0))
 
     @property
     def blends(self) -> bool:
@@ -205,7 +205,7 @@ class ControllerConfig:
             initial_mass_scale=_vec(d, "initial_mass_scale", p, 1.0, positive=True),
             dt=_num(d, "dt", p, DT, 0.0, 0.1),
             rotor_inertia=_vec(d, "rotor_inertia", p, 0.0, positive=False),
-            H_floor=_num(d, "H_floor", p, 0.0, 0.0, lo_open=False),
+            H_floor=_vec(d, "H_floor", p, 0.0, positive=False),
             raw=dict(d),
         )
 

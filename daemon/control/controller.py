@@ -12,7 +12,7 @@ Adaptation: natural law (eq. 6) driven by l = Y_r^T s + kappa W^T y_tilde (eq. 1
 Two options beyond the paper, off by default (``cfg.departs``), run on the numpy reference path
 only: a known rotor inertia B (diagonal, per joint), tau = Y_r pi_hat + B ddq_r - H s with
 H = K^1/2 (M_hat + B + D) K^1/2 and y from tau - B ddq; and a floor on H's diagonal (D >= 0
-raises each diagonal entry of M_hat + B to cfg.H_floor).
+raises the diagonal entry i of M_hat + B to cfg.H_floor[i]).
 """
 
 from __future__ import annotations
@@ -73,7 +73,7 @@ class AdaptiveController:
         self.diag = Diagnostics()
         self._rotor = np.array(cfg.rotor_inertia, dtype=float)
         self._has_rotor = bool(np.any(self._rotor > 0.0))
-        self._h_floor = float(cfg.H_floor)
+        self._h_floor = np.array(cfg.H_floor, dtype=float)
         self._dq_prev: np.ndarray | None = None
         compiled_ok = jit.ENABLED and not cfg.departs  # the options live in the reference only
         if compiled_ok:  # the compiled components; with K = k I the fused step (compiled.py)
