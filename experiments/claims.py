@@ -40,12 +40,12 @@ class RunData:
     q_err: np.ndarray  # (N, 7) q - q_d [rad]
     m7_err: np.ndarray  # (N,) |m_hat_7 - m_7| [kg]
 
-    def rms_window(self, t0: float, t1: float) -> float:
-        """RMS of ||q~|| over t0 <= t < t1 [rad] (nan if no tick falls in it)."""
+    def rms_window(self, t0: float, t1: float, joints: slice = slice(0, 7)) -> float:
+        """RMS of the norm of q~[joints] over t0 <= t < t1 [rad] (nan if no tick falls in it)."""
         rows = (self.t >= t0) & (self.t < t1)
         if not rows.any():
             return math.nan
-        return float(np.sqrt(np.mean(np.sum(self.q_err[rows] ** 2, axis=1))))
+        return float(np.sqrt(np.mean(np.sum(self.q_err[rows, joints] ** 2, axis=1))))
 
     def time_to_mass_fraction(self, fraction: float) -> float:
         """First time [s] at which |m_hat_7 - m_7| falls below ``fraction`` of its initial value
@@ -128,12 +128,24 @@ def _eava_beats_ava_first_4s(g: Group) -> tuple[bool, str]:
                    f"(arm A1, A2, E1, A3: {_fmt(ea)}, {_fmt(aa)})")
 
 
-def _ava_similar_after_first_round(g: Group) -> tuple[bool, str]:
-    end = float(g["ca-eava"].t[-1]) + 1e-9
-    e, a = g["ca-eava"].rms_window(4.0, end), g["ca-ava"].rms_window(4.0, end)
-    e4, a4 = g["ca-eava"].rms_window(0.0, 4.0), g["ca-ava"].rms_window(0.0, 4.0)
-    ok = max(e, a) <= SIMILAR * min(e, a) and a4 > SIMILAR * e4
-    return ok, f"RMS ‖q̃‖ after 4 s CA+eAVA {_fmt(e)}, CA+AVA {_fmt(a)} rad"
+def _eava_beats_ava_first_4s_arm(g: Group) -> tuple[bool, str]:
+    e = _m(g, "ca-eava", "rms_q_err_arm_first_4s")
+    a = _m(g, "ca-ava", "rms_q_err_arm_first_4s")
+    return e < a, f"arm RMS 0–4 s CA+eAVA {_fmt(e)}, CA+AVA {_fmt(a)} rad"
+
+
+def _similar_after_first_round(joints: slice, label: str) -> Check:
+    def check(g: Group) -> tuple[bool, str]:
+        end = float(g["ca-eava"].t[-1]) + 1e-9
+        e, a = (g[c].rms_window(4.0, end, joints) for c in ("ca-eava", "ca-ava"))
+        e4, a4 = (g[c].rms_window(0.0, 4.0, joints) for c in ("ca-eava", "ca-ava"))
+        ok = max(e, a) <= SIMILAR * min(e, a) and a4 > SIMILAR * e4
+        return ok, (f"{label} RMS 0–4 s CA+eAVA {_fmt(e4)}, CA+AVA {_fmt(a4)}; after 4 s "
+                    f"{_fmt(e)}, {_fmt(a)} rad")
+    return check
+
+
+ARM = slice(0, 4)  # A1, A2, E1, A3 (experiments.metrics.ARM_JOINTS)
 
 
 def _ava_worst(g: Group) -> tuple[bool, str]:
@@ -205,9 +217,13 @@ CLAIMS: tuple[Claim, ...] = (
     Claim("2a-2", "exp2a", "CA+eAVA prevents the performance degradation of the first round: "
           "better than CA+AVA over the first 4 s (RMS ‖q̃‖)", ("ca-ava", "ca-eava"),
           _eava_beats_ava_first_4s),
+    Claim("2a-2arm", "exp2a", "the same on the arm joints A1, A2, E1, A3 (RMS of their norm)",
+          ("ca-ava", "ca-eava"), _eava_beats_ava_first_4s_arm),
     Claim("2a-3", "exp2a", "CA+AVA delivers similar tracking only after the first round (ours: "
           "after 4 s within 1.5×, before 4 s worse by more than 1.5×)", ("ca-ava", "ca-eava"),
-          _ava_similar_after_first_round),
+          _similar_after_first_round(slice(0, 7), "‖q̃‖")),
+    Claim("2a-3arm", "exp2a", "the same on the arm joints A1, A2, E1, A3", ("ca-ava", "ca-eava"),
+          _similar_after_first_round(ARM, "arm")),
     Claim("2a-4", "exp2a", "AVA shows the worst performance (RMS ‖q̃‖)", ("ava", "ca-ava",
           "ca-eava"), _ava_worst),
     Claim("2a-5", "exp2a", "all approaches with CA reduce the mass estimation errors by at least "

@@ -26,6 +26,7 @@ def test_rms_window_and_time_to_mass_fraction_follow_their_closed_forms() -> Non
     r = _run({}, err=0.3)
     assert r.rms_window(1.0, 5.0) == pytest.approx(0.3 / math.sqrt(2), rel=1e-9)
     assert math.isnan(r.rms_window(100.0, 101.0))
+    assert r.rms_window(1.0, 5.0, slice(1, 7)) == 0.0  # the error is on joint 1 only
     # |m err| = exp(-t): below 20 % of its start from t = ln 5, to the next tick
     assert r.time_to_mass_fraction(0.2) == pytest.approx(math.log(5.0), abs=DT)
     assert r.time_to_mass_fraction(0.0) == math.inf
