@@ -119,7 +119,7 @@ VARIANTS = sorted((CONFIG_DIR / "variants").glob("*.json"))
 @pytest.mark.parametrize("path", VARIANTS, ids=[p.stem for p in VARIANTS])
 def test_a_variant_differs_from_its_experiment_only_in_the_named_options(path: Path) -> None:
     """A variant changes controller options beyond the paper (H_floor, rotor_inertia,
-    sigma_floor) and/or the plant's armature, nothing else."""
+    sigma_floor) and/or the plant's armature, payload or impulses, nothing else."""
     variant = json.loads(path.read_text())
     base_name = variant["name"].split("-", 1)[0]
     base = json.loads((CONFIG_DIR / f"{base_name}.json").read_text())
@@ -127,10 +127,12 @@ def test_a_variant_differs_from_its_experiment_only_in_the_named_options(path: P
     assert {k: v for k, v in variant.items() if k not in rest} == {
         k: v for k, v in base.items() if k not in rest}
     vp, bp = variant["plant"], base["plant"]
-    assert {k: v for k, v in vp.items() if k != "armature"} == {
-        k: v for k, v in bp.items() if k != "armature"}
+    plant_keys = ("armature", "payload", "impulses")
+    assert {k: v for k, v in vp.items() if k not in plant_keys} == {
+        k: v for k, v in bp.items() if k not in plant_keys}
     vc, bc = variant["controller"], base["controller"]
-    changed = {k for k in vc if vc[k] != bc.get(k)} | (
-        {"armature"} if vp["armature"] != bp["armature"] else set())
-    assert changed and changed <= {"H_floor", "rotor_inertia", "sigma_floor", "armature"}
+    changed = {k for k in vc if vc[k] != bc.get(k)} | {
+        k for k in plant_keys if vp.get(k) != bp.get(k)}
+    allowed = {"H_floor", "rotor_inertia", "sigma_floor", "armature", "payload", "impulses"}
+    assert changed and changed <= allowed
     assert set(base["controller"]) <= set(variant["controller"])
