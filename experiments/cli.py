@@ -135,6 +135,7 @@ COMMANDS: dict[str, tuple[str, tuple[Callable, Callable] | None]] = {
     "bench": ("timing figures measured on this machine (controller step, loops, telemetry)",
               None),
     "sweep": ("parameter sweeps (controllers x a x seeds) in parallel, one report", None),
+    "claims": ("the paper's claims (exp1-exp3) checked on run directories, per seed", None),
     "estimate": ("an estimate file: per-link values against nominal, the payload it implies "
                  "(show), as an MJCF or URDF inertial (export)", None),
     "certs": ("a development CA and a certificate per role for TLS on the Zenoh wire (init)",
@@ -142,7 +143,8 @@ COMMANDS: dict[str, tuple[str, tuple[Callable, Callable] | None]] = {
 }
 MODULES = {"report": "dashboards.report", "sim": "sim_server.main", "daemon": "daemon.main",
            "bench": "experiments.bench", "sweep": "experiments.sweep",
-           "estimate": "experiments.estimate_cli", "certs": "experiments.certs"}
+           "claims": "experiments.claims", "estimate": "experiments.estimate_cli",
+           "certs": "experiments.certs"}
 
 
 def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
