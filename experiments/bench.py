@@ -251,7 +251,7 @@ def machine() -> dict[str, Any]:
     except OSError:
         pass
     pkgs: dict[str, str | None] = {}
-    for name in ("numpy", "pin", "mujoco", "eclipse-zenoh", "rerun-sdk", "msgpack"):
+    for name in ("numpy", "pin", "mujoco", "eclipse-zenoh", "rerun-sdk", "msgpack", "numba"):
         try:
             pkgs[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
