@@ -184,6 +184,17 @@ def sym_eig4(a_in, w, v):
 
 
 @jit.kernel
+def _mm4(a, b, out):
+    """out = a b for 4 x 4 matrices (out not a or b)."""
+    for r in range(4):
+        for c in range(4):
+            acc = 0.0
+            for k in range(4):
+                acc += a[r, k] * b[k, c]
+            out[r, c] = acc
+
+
+@jit.kernel
 def natural_step(F, l, links, lmap, phi_inv, pi_hat):  # noqa: N803
     """NaturalAdaptation.step for the links ``links`` (int64, 0-based), F (n, 4, 4) their factors
     (updated in place), lmap (10, 16) = -gamma dt / 2 L-map, l (70,); writes the links' pi_hat
@@ -241,13 +252,11 @@ def natural_step(F, l, links, lmap, phi_inv, pi_hat):  # noqa: N803
         power = np.empty((n, 4, 4))
         nxt = np.empty((4, 4))
         for b in range(n):
+            _mm4(x[b], x[b], power[b])
             for r in range(4):
                 for c in range(4):
-                    acc = 0.0
-                    for k in range(4):
-                        acc += x[b, r, k] * x[b, k, c]
-                    power[b, r, c] = acc
-                    e[b, r, c] = (1.0 if r == c else 0.0) + x[b, r, c] + acc * INV_FACT[2]
+                    e[b, r, c] = ((1.0 if r == c else 0.0) + x[b, r, c]
+                                  + power[b, r, c] * INV_FACT[2])
         d_m = 2.0 * norm2
         for j in range(3, order + 1):
             tr = 0.0
@@ -257,12 +266,7 @@ def natural_step(F, l, links, lmap, phi_inv, pi_hat):  # noqa: N803
                         tr += power[b, r, c] * x[b, r, c]
             d_m += DM_COEF[j] * tr
             for b in range(n):
-                for r in range(4):
-                    for c in range(4):
-                        acc = 0.0
-                        for k in range(4):
-                            acc += power[b, r, k] * x[b, k, c]
-                        nxt[r, c] = acc
+                _mm4(power[b], x[b], nxt)
                 for r in range(4):
                     for c in range(4):
                         power[b, r, c] = nxt[r, c]
@@ -395,8 +399,8 @@ def _ro(a: np.ndarray) -> np.ndarray:
     return a
 
 
-KERNELS = (blend_reference, filter_sample_states, filter_fold, prediction, sym_eig4, natural_step,
-           front, back, front_bound, back_bound)
+KERNELS = (blend_reference, filter_sample_states, filter_fold, prediction, sym_eig4, _mm4,
+           natural_step, front, back, front_bound, back_bound)
 
 
 @jit.warm_once
@@ -425,6 +429,7 @@ def _warm_up() -> tuple[Any, ...]:
     F[0] = np.eye(4)
     natural_step(F.copy(), pi, links, lmap, phi_inv, np.zeros(70))
     sym_eig4(_ro(np.eye(4)), np.empty(4), np.empty((4, 4)))
+    _mm4(_ro(np.eye(4)), _ro(np.eye(4)), np.empty((4, 4)))
     fresh = np.zeros((9, n))
     front(W, y_r, y_r, True, False, v, v, 0.9, 0.1, v, v, np.zeros((2, n)), pi, v, True, 1.0,
           v, v, v, sig, joints, False, False, 0.0, 0.3, 1e-3, 0.0, 5.0, fresh, np.zeros((3, n)))
