@@ -23,6 +23,16 @@ def _dynamics(nominal, q: np.ndarray, dq: np.ndarray):
     return M, pin.computeCoriolisMatrix(m, d, q, dq), pin.computeGeneralizedGravity(m, d, q)
 
 
+def _ca_step(c: AdaptiveController, nominal, rng):
+    """One CA step at a random state near Q0: (q, dq, tau, (M, C, g) from Pinocchio, q'_r,
+    q''_r, s) with CA's constant K = 10: q'_r = -K q~, q''_r = -K q~'."""
+    q = Q0 + rng.uniform(-0.1, 0.1, 7)
+    dq = rng.uniform(-0.5, 0.5, 7)
+    tau = c.step(0.0, q, dq)
+    dq_r, ddq_r = -10 * (q - Q0), -10 * dq
+    return q, dq, tau, _dynamics(nominal, q, dq), dq_r, ddq_r, dq - dq_r
+
+
 def _ctrl(kind: str, **over) -> AdaptiveController:
     return AdaptiveController(ControllerConfig.from_dict({**BASE, **over}, kind),
                               Trajectory.regulation(Q0))
@@ -39,12 +49,7 @@ def test_at_rest_on_target_the_torque_is_gravity(kind: str, nominal) -> None:
 def test_control_law_matches_independent_dynamics(nominal, rng) -> None:
     """tau = M q''_r + C(q, q') q'_r + g - K M s with Pinocchio's CRBA, Coriolis matrix, gravity."""
     c = _ctrl("ca")  # constant gains: q'_r = -K q~, q''_r = -K q~'
-    q = Q0 + rng.uniform(-0.1, 0.1, 7)
-    dq = rng.uniform(-0.5, 0.5, 7)
-    tau = c.step(0.0, q, dq)
-    M, C, g = _dynamics(nominal, q, dq)
-    dq_r, ddq_r = -10 * (q - Q0), -10 * dq
-    s = dq - dq_r
+    q, dq, tau, (M, C, g), dq_r, ddq_r, s = _ca_step(c, nominal, rng)
     np.testing.assert_allclose(tau, M @ ddq_r + C @ dq_r + g - 10 * M @ s, atol=1e-9)
     np.testing.assert_allclose(c.diag.s, s)
 
@@ -227,12 +232,7 @@ def test_rotor_inertia_and_h_floor_follow_their_closed_form(nominal, rng) -> Non
     max(0, h_i - M_ii - B_i); M, C, g from Pinocchio (the oracle), CA's q'_r = -K q~."""
     h = np.array([0.03] * 6 + [0.001])
     c = _ctrl("ca", rotor_inertia=list(B_ROTOR), H_floor=list(h))
-    q = Q0 + rng.uniform(-0.1, 0.1, 7)
-    dq = rng.uniform(-0.5, 0.5, 7)
-    tau = c.step(0.0, q, dq)
-    M, C, g = _dynamics(nominal, q, dq)
-    dq_r, ddq_r = -10 * (q - Q0), -10 * dq
-    s = dq - dq_r
+    _, _, tau, (M, C, g), dq_r, ddq_r, s = _ca_step(c, nominal, rng)
     Mh = M + np.diag(B_ROTOR)
     Mh[np.diag_indices(7)] = np.maximum(np.diag(Mh), h)
     assert np.any(np.diag(M) + B_ROTOR < h)  # the floor is active on some joint (the wrist)
