@@ -35,7 +35,11 @@ f: speed fraction)::
     if dq > v_hi or dq < v_lo: tau -= d * dq
 
 So near a limit, motion toward it is damped (motion away is not), and anywhere in the range a
-speed above ``f * dq_max`` is damped. The steps this law makes at the margin and at the speed
+speed above ``f * dq_max`` is damped. The damping d (the envelope's and the fallback's) is held
+below ``DAMPING_STABILITY * LINK_INERTIA_MIN / dt`` per joint for each tick's span dt: a torque
+-d dq computed once per cycle and held over it takes d dt / M of the speed away per tick, and
+above 2 it reverses and grows the speed (on the LWR's wrist A6, M = 4.7e-5 kg m^2, the default d
+= 5.9 Nm s/rad would be 126 at 1 ms). The steps this law makes at the margin and at the speed
 threshold are smoothed by the rate limiter that follows.
 """
 
@@ -57,6 +61,12 @@ DEFAULT_MARGIN = 0.1  # envelope margin before each joint limit [rad] (about 5.7
 DEFAULT_SPEED_FRACTION = 0.9  # speed damping starts at this fraction of dq_max [-]
 DEFAULT_DAMPING_FRACTION = 0.5  # default damping d = this * tau_max / dq_max [-]
 DEFAULT_RATE = 1000.0  # torque rate limit [Nm/s] (libfranka's kMaxTorqueRate); 1 Nm/tick at 1 kHz
+# The smallest link-side inertia M_jj(q) of each joint of the bare LWR IV+ over its range
+# [kg m^2]: the nominal model's CRBA at 20000 random poses, times 0.9 (tests/test_safety.py
+# checks it against Pinocchio). A torque-controlled joint applies its torque at the link: the
+# rotor's inertia is inside the box's torque loop, so this is what a damping torque meets.
+LINK_INERTIA_MIN = (4.33e-2, 8.10e-1, 2.52e-2, 3.85e-1, 7.89e-3, 2.89e-3, 4.22e-5)
+DAMPING_STABILITY = 0.5  # d dt <= this * M_min: a per-tick damping torque is a decay, never a flip
 
 _SHAPE = (N_JOINTS,)
 _F64 = np.dtype(np.float64)
@@ -169,7 +179,9 @@ class SafetyChain:
     dt: the default tick span [s] (``apply`` takes each tick's own); margin: envelope margin
     [rad]; damping: envelope damping [Nm s/rad]
     (default ``DEFAULT_DAMPING_FRACTION * tau_max / dq_max``); speed_fraction: fraction of dq_max
-    above which speed is damped [-]. Scalars apply to every joint; arrays are per joint (7,).
+    above which speed is damped [-]; inertia_min: each joint's smallest link-side inertia
+    [kg m^2], which bounds the damping per tick span (module docstring; default
+    ``LINK_INERTIA_MIN``). Scalars apply to every joint; arrays are per joint (7,).
 
     A non-finite torque, q or dq (or gravity) replaces tau_add by the fallback -D dq (zero on
     joints whose dq is not finite; flag NONFINITE); a non-finite state skips the envelope stage,
@@ -189,6 +201,7 @@ class SafetyChain:
         margin: npt.ArrayLike = DEFAULT_MARGIN,
         damping: npt.ArrayLike | None = None,
         speed_fraction: float = DEFAULT_SPEED_FRACTION,
+        inertia_min: npt.ArrayLike = LINK_INERTIA_MIN,
         compiled: bool | None = None,
     ) -> None:
         if not (isfinite(dt) and dt > 0.0):
@@ -210,25 +223,15 @@ class SafetyChain:
         if damping is None:
             damping = DEFAULT_DAMPING_FRACTION * self.tau_max / self.dq_max
         self.damping = _joint_param("damping", damping, positive=False)
+        self.inertia_min = _joint_param("inertia_min", inertia_min, positive=True)
         self.speed_fraction = float(speed_fraction)
 
         q_lo = self.q_min + self.margin
         q_hi = self.q_max - self.margin
         v_max = self.speed_fraction * self.dq_max
-        self._params = tuple(
-            zip(
-                q_lo.tolist(),
-                q_hi.tolist(),
-                v_max.tolist(),
-                self.damping.tolist(),
-                self.tau_max.tolist(),
-                strict=True,
-            )
-        )
-        self._damping = self.damping.tolist()
+        self._q_lo, self._q_hi, self._v_max = q_lo.tolist(), q_hi.tolist(), v_max.tolist()
         self._rate = self.rate.tolist()
-        self._delta_dt = self.dt
-        self._delta = self.max_delta.tolist()  # [Nm] per tick of span _delta_dt
+        self._set_span(self.dt)
         self._zero7 = [0.0] * N_JOINTS
         # Where a non-finite state is replaced: mid-range, at rest (the envelope does nothing).
         self._q_rest = (0.5 * (self.q_min + self.q_max)).tolist()
@@ -241,13 +244,28 @@ class SafetyChain:
         self.last_flags = 0
         self.compiled = jit.ENABLED if compiled is None else bool(compiled)
         # the compiled law's state: its parameters, and tau_add (the rate limiter's reference)
-        self._kparams = np.array([q_lo, q_hi, v_max, self.damping, self.tau_max, self.rate,
+        self._kparams = np.array([q_lo, q_hi, v_max, self._damping, self.tau_max, self.rate,
                                   self._q_rest])
         self._kprev = np.zeros(N_JOINTS)
         self._kzero = np.zeros(N_JOINTS)
         if self.compiled:
             safety_kernel.warm_up()
             self.apply = self._apply_compiled  # type: ignore[method-assign]
+
+    def damping_at(self, dt: float) -> np.ndarray:
+        """The damping the chain applies on a tick spanning dt [s] [Nm s/rad]: ``damping``, held
+        below ``DAMPING_STABILITY * inertia_min / dt`` (module docstring)."""
+        return np.minimum(self.damping, DAMPING_STABILITY * self.inertia_min / dt)
+
+    def _set_span(self, dt: float) -> None:
+        """The per-span constants: the rate limit's step [Nm] and the damping, for ticks of dt."""
+        self._delta_dt = dt
+        self._delta = [r * dt for r in self._rate]  # [Nm] per tick of span _delta_dt
+        self._damping = self.damping_at(dt).tolist()
+        self._params = tuple(zip(self._q_lo, self._q_hi, self._v_max, self._damping,
+                                 self.tau_max.tolist(), strict=True))
+        if hasattr(self, "_kparams"):
+            self._kparams[3] = self._damping
 
     @property
     def tau_prev(self) -> np.ndarray:
@@ -294,8 +312,7 @@ class SafetyChain:
         if dt is not None and dt != self._delta_dt:
             if not (isfinite(dt) and dt > 0.0):
                 raise SafetyViolation(f"dt: must be a finite span > 0 [s], got {dt!r}")
-            self._delta_dt = dt
-            self._delta = [r * dt for r in self._rate]
+            self._set_span(dt)
         flags = 0
         sub = g  # tau_add = tau - sub
         # A finite sum means every element is finite; a non-finite one may be overflow.
@@ -352,7 +369,7 @@ class SafetyChain:
         if dt is not None and dt != self._delta_dt:
             if not (isfinite(dt) and dt > 0.0):
                 raise SafetyViolation(f"dt: must be a finite span > 0 [s], got {dt!r}")
-            self._delta_dt = float(dt)
+            self._set_span(float(dt))
         r = _chain(_fast_vec("tau", tau), _fast_vec("q", q), _fast_vec("dq", dq), g,
                    self._delta_dt, self._kparams, self._kprev, self._out)
         if r:

@@ -236,9 +236,10 @@ def test_non_finite_torque_keeps_gravity_and_damps_instead_of_dropping_the_arm()
     g = np.array([0.0, 40.0, 1.0, -12.0, 0.5, 1.0, 0.0])
     dq = np.array([0.1, -0.2, 0.0, 0.3, 0.0, 0.0, -0.1])
     out = chain.apply(np.full(7, np.nan), MID, dq, g)
-    np.testing.assert_allclose(out, g - chain.damping * dq)
+    d = chain.damping_at(chain.dt)
+    np.testing.assert_allclose(out, g - d * dq)
     assert chain.last_flags & SafetyFlag.NONFINITE
-    np.testing.assert_allclose(chain.tau_prev, -chain.damping * dq)
+    np.testing.assert_allclose(chain.tau_prev, -d * dq)
 
 
 def test_envelope_removes_only_the_torque_above_gravity():
@@ -398,3 +399,56 @@ def test_chain_never_pushes_further_into_a_limit(g, ticks):
         lower = (q <= LIM.q_min + chain.margin) & (dq <= v_max)
         assert np.all(add[upper] <= 0.0)
         assert np.all(add[lower] >= 0.0)
+
+
+def test_link_inertia_min_is_below_the_nominal_models_inertia_everywhere() -> None:
+    """The oracle: Pinocchio's CRBA of the nominal model at random poses over the whole range;
+    the constant is a lower bound, and not a loose one (within 15 % of the sampled minimum)."""
+    import pinocchio as pin
+
+    from daemon.control.model import NominalModel
+    from daemon.safety import LINK_INERTIA_MIN
+
+    nom = NominalModel()
+    rng = np.random.default_rng(7)
+    diag = np.array([np.diag(pin.crba(nom.model, nom.data, rng.uniform(LIM.q_min, LIM.q_max)))
+                     for _ in range(3000)])
+    assert np.all(np.asarray(LINK_INERTIA_MIN) <= diag.min(axis=0))
+    assert np.all(np.asarray(LINK_INERTIA_MIN) >= 0.85 * diag.min(axis=0))
+
+
+@pytest.mark.parametrize("dt", [1e-3, 2e-3, 5e-3, 0.1])
+def test_the_damping_per_tick_is_a_decay_on_every_joint_at_every_pose(dt: float) -> None:
+    """A damping torque -d dq computed once per tick and held over it changes the speed by the
+    factor 1 - d dt / M_jj (a link-side inertia: the LWR's torque loop hides the rotor); that
+    factor stays in [0.5, 1) at any pose and any tick span, for the envelope and the fallback
+    alike. The default d alone would make it -125 on A6 (the wrist flips and grows)."""
+    import pinocchio as pin
+
+    from daemon.control.model import NominalModel
+    from daemon.safety import DAMPING_STABILITY
+
+    nom = NominalModel()
+    chain = SafetyChain(LIM, rate=1e6)
+    d = chain.damping_at(dt)
+    assert np.all(d > 0.0) and np.all(d <= chain.damping)
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        m = np.diag(pin.crba(nom.model, nom.data, rng.uniform(LIM.q_min, LIM.q_max)))
+        factor = 1.0 - d * dt / m
+        assert np.all(factor >= 1.0 - DAMPING_STABILITY) and np.all(factor < 1.0)
+    m7 = np.diag(pin.crba(nom.model, nom.data, MID))[6]
+    assert 1.0 - chain.damping[6] * 1e-3 / m7 < -100  # what the cap prevents
+
+
+def test_the_fallback_uses_the_damping_of_the_ticks_span() -> None:
+    """The span of each tick (the robot's period, a gap) sets the damping: 5 ms, a fifth of
+    the 1 ms bound where the bound acts; both paths (numpy reference, compiled) agree."""
+    dq = np.full(7, 0.2)
+    for compiled in (False, True):
+        chain = SafetyChain(LIM, rate=1e6, compiled=compiled)
+        out1 = chain.apply(np.full(7, np.nan), MID, dq, Z, dt=1e-3).copy()
+        out5 = chain.apply(np.full(7, np.nan), MID, dq, Z, dt=5e-3).copy()
+        np.testing.assert_allclose(out1, -chain.damping_at(1e-3) * dq)
+        np.testing.assert_allclose(out5, -chain.damping_at(5e-3) * dq)
+        assert out5[6] == pytest.approx(out1[6] / 5)  # A6: bound-limited at both spans
