@@ -165,7 +165,8 @@ def _run(args: argparse.Namespace, plan: Plan, stop: threading.Event, caught: li
     if trace is not None and plan.duration_ns is None and plan.max_ticks is None:
         log.warning("unbounded run: the trace keeps the first %d commanded ticks", trace.capacity)
     summary: dict[str, Any] = {"endpoint_url": args.endpoint, "controller": args.controller,
-                               "config": plan.config_name}
+                               "config": plan.config_name,
+                               "departures": plan.cfg.departures()}  # options beyond the paper
     code, reason = EXIT_OK, ""
     # every compiled kernel loaded (or compiled) before the endpoint opens: none inside the loop
     summary["jit_warmup_s"] = jit.warm_up()

@@ -119,7 +119,9 @@ services:
 
   # --- profile "secure": mutual TLS and the access control on every Zenoh link ----------------
   # The certificates: a directory made by `eava certs init DIR` (or a site's own CA, same file
-  # names), mounted read-only: EAVA_CERTS (default ../certs, the repository's certs/). Start
+  # names): EAVA_CERTS (default ../certs, the repository's certs/). Each service mounts, read-only,
+  # the CA's certificate and its own role's certificate and key only: never ca.key, never another
+  # role's key (a compromised container cannot mint or borrow another role). Start
   # these services by name: `--profile secure up sim-tls daemon-tls [router-tls]` (the plain
   # sim and daemon above have no profile and would start too).
   sim-tls:
@@ -136,7 +138,9 @@ services:
       - --tls
       - /home/eava/certs
     volumes:
-      - ${EAVA_CERTS:-../certs}:/home/eava/certs:ro
+      - ${EAVA_CERTS:-../certs}/ca.pem:/home/eava/certs/ca.pem:ro
+      - ${EAVA_CERTS:-../certs}/server.pem:/home/eava/certs/server.pem:ro
+      - ${EAVA_CERTS:-../certs}/server.key:/home/eava/certs/server.key:ro
     expose:
       - "7447"
     healthcheck:
@@ -174,7 +178,9 @@ services:
       - runs/daemon-summary.json
     volumes:
       - runs:/home/eava/runs
-      - ${EAVA_CERTS:-../certs}:/home/eava/certs:ro
+      - ${EAVA_CERTS:-../certs}/ca.pem:/home/eava/certs/ca.pem:ro
+      - ${EAVA_CERTS:-../certs}/daemon.pem:/home/eava/certs/daemon.pem:ro
+      - ${EAVA_CERTS:-../certs}/daemon.key:/home/eava/certs/daemon.key:ro
     depends_on:
       sim-tls:
         condition: service_healthy
@@ -201,7 +207,9 @@ services:
       RUST_LOG: ${EAVA_ROUTER_LOG:-warn,zenoh::net::routing::interceptor::access_control=trace}
     volumes:
       - ./zenoh-router-tls.json5:/etc/zenoh/router.json5:ro
-      - ${EAVA_CERTS:-../certs}:/etc/zenoh/certs:ro
+      - ${EAVA_CERTS:-../certs}/ca.pem:/etc/zenoh/certs/ca.pem:ro
+      - ${EAVA_CERTS:-../certs}/router.pem:/etc/zenoh/certs/router.pem:ro
+      - ${EAVA_CERTS:-../certs}/router.key:/etc/zenoh/certs/router.key:ro
     ports:
       - ${EAVA_ROUTER_BIND:-127.0.0.1}:7447:7447
     depends_on:

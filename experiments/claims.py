@@ -269,15 +269,26 @@ def load_run(run_dir: Path) -> RunData:
 
 
 def collect(dirs: Sequence[Path]) -> dict[tuple[str, int], Group]:
-    """(experiment, seed) -> controller key -> run, from every run directory below ``dirs``."""
+    """(experiment, seed) -> controller key -> run, from every run directory below ``dirs``.
+    ValueError naming both directories when two runs are the same experiment, seed and
+    controller (e.g. an ``--ideal`` run next to a default one): one would silently hide the
+    other."""
     groups: dict[tuple[str, int], Group] = {}
+    where: dict[tuple[str, int, str], Path] = {}
     for root in dirs:
         for mfile in sorted(Path(root).rglob("metrics.json")):
             if not (mfile.parent / "trace.npz").is_file():
                 continue
             run = load_run(mfile.parent)
             key = (str(run.metrics["experiment"]), int(run.metrics.get("seed", 0)))
-            groups.setdefault(key, {})[controller_key(run.metrics)] = run
+            ctrl = controller_key(run.metrics)
+            if (*key, ctrl) in where:
+                raise ValueError(
+                    f"claims: {where[(*key, ctrl)]} and {mfile.parent} are both {key[0]} "
+                    f"{ctrl} seed {key[1]} (ideal: {bool(run.metrics.get('ideal'))}); "
+                    "give the runs of one plant only")
+            where[(*key, ctrl)] = mfile.parent
+            groups.setdefault(key, {})[ctrl] = run
     return groups
 
 

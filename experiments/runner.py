@@ -144,6 +144,7 @@ def run_experiment(
     if telemetry is not None:
         m["telemetry"] = {"pushed": telemetry.pushed, "dropped": telemetry.dropped}
     m["ideal"] = bool(ideal)
+    m["departures"] = cfg.departures()  # options beyond the paper that were on
     m["seed"] = int(seed)
     m["wall_s"] = wall
     if initial_estimate is not None:

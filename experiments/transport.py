@@ -191,7 +191,7 @@ def run_over_transport(
     m.update(violation=stats.get("violation") or (summary.get("reason") if summary.get("stopped")
              else None), ideal=bool(ideal), seed=int(seed), wall_s=wall, transport=transport,
              daemon=summary, server=stats, ticks_expected=int(round(total / (cycle_ms * DT))),
-             cycle_ms=int(cycle_ms), sim_trace=str(sim_trace))
+             cycle_ms=int(cycle_ms), sim_trace=str(sim_trace), departures=cfg.departures())
     for key in ("estimate_saved", "initial_estimate"):
         if key in summary:
             m[key] = summary[key]

@@ -94,28 +94,13 @@ def base(mode: str = "peer", listen: str | Sequence[str] | None = None,
 
 
 def build(config: Mapping[str, Any]) -> zenoh.Config:
-    """A zenoh.Config from a dict, section by section; ValueError (``zenoh_config: ...``) for
-    what zenoh rejects."""
-    out = zenoh.Config()
+    """A zenoh.Config from a dict, parsed whole by zenoh (so every shape zenoh's own config file
+    takes, e.g. per-mode endpoint maps, is taken); ValueError (``zenoh_config: ...``) for what
+    zenoh rejects."""
     try:
-        for key, value in _leaves(config):
-            out.insert_json5(key, json.dumps(value))
+        return zenoh.Config.from_json5(json.dumps(config))
     except zenoh.ZError as e:
         raise ValueError(f"zenoh_config: {e}") from e
-    return out
-
-
-def _leaves(d: Mapping[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
-    """(path, value) pairs down to the sections zenoh takes whole (lists, scalars, and the
-    access_control and tls sections, whose fields zenoh checks together)."""
-    out: list[tuple[str, Any]] = []
-    for k, v in d.items():
-        path = f"{prefix}{k}"
-        if isinstance(v, Mapping) and path not in ("access_control", "transport/link/tls"):
-            out += _leaves(v, path + "/")
-        else:
-            out.append((path, v))
-    return out
 
 
 # --- mutual TLS --------------------------------------------------------------------------------

@@ -76,3 +76,18 @@ def test_cli_reads_run_directories_and_prints_the_table(tmp_path: Path, capsys) 
     out = capsys.readouterr().out
     assert "| 2b-2 | exp2b |" in out and "| 1/1 |" in out
     assert claims.main(argparse.Namespace(dirs=[tmp_path / "none"], json=False)) == 2
+
+
+def test_two_runs_of_one_experiment_seed_and_controller_are_refused_naming_both(
+        tmp_path: Path) -> None:
+    n = 10
+    for name, ideal in (("default", False), ("ideal", True)):
+        run = tmp_path / name / "exp2b-ca-s0"
+        run.mkdir(parents=True)
+        np.savez(run / "trace.npz", t=np.arange(n) * DT, q=np.zeros((n, 7)),
+                 q_d=np.zeros((n, 7)), pi_hat=np.ones((n, 70)), pi_true=np.ones(70))
+        (run / "metrics.json").write_text(json.dumps(
+            {"experiment": "exp2b", "controller": "ca", "a": 0.0, "seed": 0, "ideal": ideal,
+             "max_tau_norm": 1.0}))
+    with pytest.raises(ValueError, match="default/exp2b-ca-s0 and .*ideal/exp2b-ca-s0"):
+        claims.collect([tmp_path])

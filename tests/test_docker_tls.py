@@ -45,8 +45,11 @@ def test_the_secure_profile_runs_server_daemon_and_router_with_mounted_certifica
         argv = [_defaults(a) for a in _argv(services[name])]
         build_parser(argv).parse_args(argv)  # the real eava parser accepts it
         assert argv[argv.index("--tls") + 1] == CERTS_IN_IMAGE
-        mounts = [_defaults(v) for v in services[name]["volumes"]]
-        assert f"../certs:{CERTS_IN_IMAGE}:ro" in mounts
+        role = "server" if name == "sim-tls" else "daemon"
+        mounts = {_defaults(v) for v in services[name]["volumes"]} - {"runs:/home/eava/runs"}
+        # the CA's certificate and the role's own certificate and key, read-only; no other key
+        assert mounts == {f"../certs/{f}:{CERTS_IN_IMAGE}/{f}:ro"
+                          for f in ("ca.pem", f"{role}.pem", f"{role}.key")}, mounts
     sim = [_defaults(a) for a in _argv(services["sim-tls"])]
     assert sim[sim.index("--listen") + 1] == "tls/0.0.0.0:7447"
     daemon = [_defaults(a) for a in _argv(services["daemon-tls"])]
@@ -54,9 +57,9 @@ def test_the_secure_profile_runs_server_daemon_and_router_with_mounted_certifica
     health = " ".join(services["sim-tls"]["healthcheck"]["test"])
     assert "/proc/net/tcp" in health and "create_connection" not in health  # no refused link
     router = services["router-tls"]
-    volumes = [_defaults(v) for v in router["volumes"]]
-    assert "./zenoh-router-tls.json5:/etc/zenoh/router.json5:ro" in volumes
-    assert "../certs:/etc/zenoh/certs:ro" in volumes
+    volumes = {_defaults(v) for v in router["volumes"]}
+    assert volumes == {"./zenoh-router-tls.json5:/etc/zenoh/router.json5:ro"} | {
+        f"../certs/{f}:/etc/zenoh/certs/{f}:ro" for f in ("ca.pem", "router.pem", "router.key")}
     assert _defaults(_argv(router)[-1]) == "tls/sim-tls:7447"
 
 

@@ -133,6 +133,29 @@ def test_a_variant_differs_from_its_experiment_only_in_the_named_options(path: P
     vc, bc = variant["controller"], base["controller"]
     changed = {k for k in vc if vc[k] != bc.get(k)} | {
         k for k in plant_keys if vp.get(k) != bp.get(k)}
-    allowed = {"H_floor", "rotor_inertia", "sigma_floor", "armature", "payload", "impulses"}
-    assert changed and changed <= allowed
+    # exactly what the name says: each part of the suffix names one changed key
+    suffix = variant["name"].split("-", 1)[1]
+    named = {key for part, key in VARIANT_PARTS.items() if part in suffix}
+    assert changed == named, (suffix, changed)
     assert set(base["controller"]) <= set(variant["controller"])
+
+
+# a variant's name suffix -> the key it changes (a suffix may combine parts)
+VARIANT_PARTS = {"h-floor": "H_floor", "no-armature": "armature", "rotor-inertia": "rotor_inertia",
+                 "no-sigma-floor": "sigma_floor", "payload-at-prior-com": "payload",
+                 "impulses-20nm": "impulses"}
+
+
+def test_metrics_report_the_departures_that_were_on() -> None:
+    """metrics.json's departures: the paper's configuration reports only its sigma floor (a
+    choice where the paper is silent, on by default); a variant reports its option by name."""
+    from experiments.runner import run_experiment
+
+    plain = run_experiment(load("exp1"), "ca-eava", duration=0.05, progress=False).metrics
+    assert set(plain["departures"]) <= {"sigma_floor"}
+    floor = run_experiment(load(str(CONFIG_DIR / "variants" / "exp1-h-floor.json")), "ca-eava",
+                           duration=0.05, progress=False).metrics
+    given = json.loads((CONFIG_DIR / "variants" / "exp1-h-floor.json").read_text())
+    assert floor["departures"]["H_floor"] == np.broadcast_to(
+        given["controller"]["H_floor"], 7).tolist()
+    assert "rotor_inertia" not in floor["departures"]

@@ -119,6 +119,16 @@ def test_a_users_json5_merges_over_the_defaults(certs: Path, tmp_path: Path) -> 
     assert zenoh_config.weakened(d) == []
 
 
+def test_a_user_file_in_any_shape_zenoh_takes_is_built(tmp_path: Path) -> None:
+    """A per-mode endpoint map (valid in zenoh's own config file) merges and builds: zenoh
+    parses the merged config whole, not leaf by leaf."""
+    f = tmp_path / "site.json5"
+    f.write_text("{connect: {endpoints: {peer: ['tcp/127.0.0.1:7447'], router: []}}}")
+    c = zenoh_config.session_config(user=f)
+    assert _value(c, "connect/endpoints") == {"peer": ["tcp/127.0.0.1:7447"], "router": []}
+    assert _value(c, "scouting/multicast/enabled") is False  # the project's default kept
+
+
 def test_a_user_file_that_turns_the_acl_off_is_reported_as_weakened(
     certs: Path, tmp_path: Path
 ) -> None:

@@ -108,6 +108,19 @@ class ControllerConfig:
         """Whether an option beyond the paper is on (rotor_inertia or H_floor)."""
         return bool(np.any(self.rotor_inertia > 0.0)) or bool(np.any(self.H_floor > 0.0))
 
+    def departures(self) -> dict[str, Any]:
+        """The options beyond the paper this configuration has on, by name, with their values
+        (JSON-ready; empty for the paper's controller): rotor_inertia and H_floor [kg m^2] per
+        joint, sigma_floor (a floor on each sigma, on by default: see the README's Choices)."""
+        out: dict[str, Any] = {}
+        if np.any(self.rotor_inertia > 0.0):
+            out["rotor_inertia"] = self.rotor_inertia.tolist()
+        if np.any(self.H_floor > 0.0):
+            out["H_floor"] = self.H_floor.tolist()
+        if self.sigma_floor > 0.0:
+            out["sigma_floor"] = float(self.sigma_floor)
+        return out
+
     @property
     def blends(self) -> bool:
         """Whether AVA blending runs (all but CA)."""
