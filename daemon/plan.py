@@ -211,4 +211,7 @@ def zenoh_plan(args: argparse.Namespace) -> tuple[str, dict[str, Any] | None]:
                                   role="daemon" if tls is not None else None, user=user)
     for what in zenoh_config.weakened(d) if tls is not None else ():
         log.warning("--zenoh-config %s: %s", user, what)
+    for what in zenoh_config.exposure(d) if user is not None else ():
+        if locator not in what:  # the URL's own locator is warned about by the endpoint
+            log.warning("--zenoh-config %s: the session %s", user, what)
     return url, d

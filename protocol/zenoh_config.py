@@ -93,6 +93,42 @@ def base(mode: str = "peer", listen: str | Sequence[str] | None = None,
             "connect": {"endpoints": _endpoints("connect", connect)}}
 
 
+def endpoints(config: Mapping[str, Any], section: str) -> list[str]:
+    """The endpoints of a config dict's ``listen`` or ``connect`` section: its list, or the lists
+    of a per-mode map (``{peer: [...], router: [...]}``), in order."""
+    eps = (config.get(section) or {}).get("endpoints") or []
+    if isinstance(eps, Mapping):
+        return [str(e) for v in eps.values() for e in (v or [])]
+    return [str(e) for e in eps]
+
+
+def off_machine(endpoint: str) -> bool:
+    """Whether a locator (``tcp/HOST:PORT``, ``tls/HOST:PORT``) names a host other than this
+    machine's loopback."""
+    import ipaddress
+
+    address = endpoint.split("/", 1)[-1].split("#", 1)[0]
+    host = address.rsplit(":", 1)[0].strip("[]")
+    try:
+        return not ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host != "localhost"
+
+
+def exposure(config: Mapping[str, Any]) -> list[str]:
+    """Warnings for the session a merged config opens: each listen endpoint other machines can
+    reach and each connect endpoint on another machine, the ones without TLS marked as
+    unauthenticated (whatever set them: the command line or a ``--zenoh-config`` file)."""
+    out = []
+    for section, verb in (("listen", "listens on"), ("connect", "connects to")):
+        for ep in endpoints(config, section):
+            if off_machine(ep):
+                plain = "" if ep.startswith("tls/") else (
+                    " without TLS: unauthenticated, any host that reaches it may command the arm")
+                out.append(f"{verb} {ep}, not a loopback address{plain}")
+    return out
+
+
 def build(config: Mapping[str, Any]) -> zenoh.Config:
     """A zenoh.Config from a dict, parsed whole by zenoh (so every shape zenoh's own config file
     takes, e.g. per-mode endpoint maps, is taken); ValueError (``zenoh_config: ...``) for what

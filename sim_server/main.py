@@ -7,7 +7,9 @@
              [--tls DIR] [--zenoh-config FILE.json5]
 
 Also ``python -m sim_server.main ...``. When serving, one line ``eava sim: ready {json}`` goes
-to stderr (front-end, mode, listen endpoint, FRI bind address and remote). At exit (duration
+to stderr (front-end, mode, listen endpoint, the session's listen endpoints as merged with a
+``--zenoh-config``, FRI bind address and remote); a merged config that listens or connects off
+this machine is warned about, the plain ones as unauthenticated. At exit (duration
 reached, SIGINT or SIGTERM) the summary JSON is printed to stdout as one line. Bad options exit
 with status 2 and a message naming the option.
 """
@@ -188,6 +190,11 @@ def main(args: argparse.Namespace) -> int:
         for what in zenoh_config.weakened(config) if args.tls is not None else ():
             print(f"{PROG}: warning: --zenoh-config {args.zenoh_config}: {what}",
                   file=sys.stderr, flush=True)
+        if args.zenoh_config is not None:  # what the merged file opens, beyond --listen
+            for what in zenoh_config.exposure(config):
+                if listen not in what:
+                    print(f"{PROG}: warning: --zenoh-config {args.zenoh_config}: the session "
+                          f"{what}", file=sys.stderr, flush=True)
         if secure:  # refused links and denied commands, counted from zenoh's own log
             zenoh_log = ZenohLog(prefix=f"{PROG}: zenoh").start()
         try:
@@ -207,6 +214,8 @@ def main(args: argparse.Namespace) -> int:
             "frontend": args.frontend, "mode": "lockstep" if args.lockstep else "realtime",
             "scenario": scenario.name, "listen": listen, "robot": args.robot,
         }
+        if session is not None:  # what the session listens on, a --zenoh-config's included
+            ready["listen_endpoints"] = zenoh_config.endpoints(config, "listen")
         if remote is None:
             frontend = ZenohFrontend(session, plant, link, robot=args.robot,
                                      hold_after=args.hold_after,

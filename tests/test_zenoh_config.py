@@ -129,6 +129,26 @@ def test_a_user_file_in_any_shape_zenoh_takes_is_built(tmp_path: Path) -> None:
     assert _value(c, "scouting/multicast/enabled") is False  # the project's default kept
 
 
+def test_what_a_merged_config_exposes_is_warned_about_whatever_set_it(certs: Path) -> None:
+    """exposure(): listen endpoints reachable from other machines and connect endpoints on
+    other machines, the plain (non-TLS) ones as unauthenticated; loopback says nothing. (Only
+    the config is built: nothing binds outside 127.0.0.1.)"""
+    plain = zenoh_config.merge(zenoh_config.session_dict("peer", listen=["tcp/127.0.0.1:7447"]),
+                               {"listen": {"endpoints": ["tcp/0.0.0.0:7447"]},
+                                "connect": {"endpoints": {"peer": ["tcp/10.0.0.5:7447"]}}})
+    warned = zenoh_config.exposure(plain)
+    assert len(warned) == 2
+    assert warned[0].startswith("listens on tcp/0.0.0.0:7447") and "unauthenticated" in warned[0]
+    assert warned[1].startswith("connects to tcp/10.0.0.5:7447")
+    tls = zenoh_config.session_dict("peer", listen=["tls/0.0.0.0:7447"], tls_dir=certs,
+                                    role="server")
+    (only,) = zenoh_config.exposure(tls)
+    assert "tls/0.0.0.0:7447" in only and "unauthenticated" not in only
+    assert zenoh_config.exposure(zenoh_config.session_dict(
+        "peer", listen=["tcp/127.0.0.1:7447", "tcp/[::1]:7448", "tcp/localhost:7449"])) == []
+    assert zenoh_config.endpoints(plain, "connect") == ["tcp/10.0.0.5:7447"]
+
+
 def test_a_user_file_that_turns_the_acl_off_is_reported_as_weakened(
     certs: Path, tmp_path: Path
 ) -> None:
