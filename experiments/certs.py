@@ -25,6 +25,9 @@ from protocol.zenoh_config import CA_FILE, ROLE_NAMES
 
 DEFAULT_HOSTS = ("localhost", "127.0.0.1", "::1", "sim", "router", "sim-tls", "router-tls")
 DEFAULT_DAYS = 365
+# the roles that listen (TLS servers): their certificates name the hosts and may serve; the
+# others (daemon, observer) only connect and get client authentication alone
+LISTENING_ROLES = ("server", "router")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -109,21 +112,26 @@ def init(directory: Path, hosts: list[str] | None = None, days: int = DEFAULT_DA
     san = x509.SubjectAlternativeName(_san([*DEFAULT_HOSTS, *(hosts or [])]))
     for role in ROLE_NAMES:
         k = ec.generate_private_key(ec.SECP256R1())
-        cert = (x509.CertificateBuilder()
-                .subject_name(x509.Name([x509.NameAttribute(NameOID.ORGANIZATION_NAME, "eava"),
-                                         x509.NameAttribute(NameOID.COMMON_NAME, role)]))
-                .issuer_name(ca_name).public_key(k.public_key())
-                .serial_number(x509.random_serial_number())
-                .not_valid_before(start).not_valid_after(end)
-                .add_extension(san, critical=False)
-                .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-                .add_extension(usage(ca=False), critical=True)
-                .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH,
-                                                      ExtendedKeyUsageOID.CLIENT_AUTH]),
-                               critical=False)
-                .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(
-                    ca_key.public_key()), critical=False)
-                .sign(ca_key, hashes.SHA256()))
+        builder = (x509.CertificateBuilder()
+                   .subject_name(x509.Name([
+                       x509.NameAttribute(NameOID.ORGANIZATION_NAME, "eava"),
+                       x509.NameAttribute(NameOID.COMMON_NAME, role)]))
+                   .issuer_name(ca_name).public_key(k.public_key())
+                   .serial_number(x509.random_serial_number())
+                   .not_valid_before(start).not_valid_after(end)
+                   .add_extension(x509.BasicConstraints(ca=False, path_length=None),
+                                  critical=True)
+                   .add_extension(usage(ca=False), critical=True)
+                   .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(
+                       ca_key.public_key()), critical=False))
+        if role in LISTENING_ROLES:  # a TLS server (and, the router, a client): the host names
+            builder = builder.add_extension(san, critical=False).add_extension(
+                x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH,
+                                       ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
+        else:  # daemon, observer: only ever connect, so they cannot pose as a server
+            builder = builder.add_extension(
+                x509.ExtendedKeyUsage([ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
+        cert = builder.sign(ca_key, hashes.SHA256())
         pem, key = directory / f"{role}.pem", directory / f"{role}.key"
         _write_private(pem, cert.public_bytes(serialization.Encoding.PEM))
         _write_private(key, key_pem(k))

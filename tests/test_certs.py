@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 from cryptography import x509
 from cryptography.hazmat.primitives.asymmetric import ec
+from cryptography.x509.oid import ExtendedKeyUsageOID
 
 from experiments.cli import main as eava
 from protocol.zenoh_config import ROLE_NAMES, tls_files
@@ -28,11 +29,18 @@ def test_init_writes_a_ca_and_a_certificate_and_key_per_role_all_0600(tmp_path: 
         tls_files(d, role)  # CN = role, issued by the CA, valid now
         cert = x509.load_pem_x509_certificate((d / f"{role}.pem").read_bytes())
         assert not cert.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
-        san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
-        assert {"localhost", "sim", "router", "robot-a.lab"} <= set(
-            san.get_values_for_type(x509.DNSName))
-        assert {ipaddress.ip_address("127.0.0.1"), ipaddress.ip_address("10.0.0.5")} <= set(
-            san.get_values_for_type(x509.IPAddress))
+        eku = set(cert.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value)
+        if role in ("server", "router"):  # they listen: host names, server authentication
+            san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+            assert {"localhost", "sim", "router", "robot-a.lab"} <= set(
+                san.get_values_for_type(x509.DNSName))
+            assert {ipaddress.ip_address("127.0.0.1"), ipaddress.ip_address("10.0.0.5")} <= set(
+                san.get_values_for_type(x509.IPAddress))
+            assert ExtendedKeyUsageOID.SERVER_AUTH in eku
+        else:  # daemon, observer only connect: no host names, they cannot pose as a server
+            with pytest.raises(x509.ExtensionNotFound):
+                cert.extensions.get_extension_for_class(x509.SubjectAlternativeName)
+            assert eku == {ExtendedKeyUsageOID.CLIENT_AUTH}
         from cryptography.hazmat.primitives.serialization import load_pem_private_key
 
         key = load_pem_private_key((d / f"{role}.key").read_bytes(), None)
