@@ -175,11 +175,13 @@ def test_an_observer_that_publishes_commands_changes_nothing_and_receives_state(
         sim.kill()
     reference = tls_run.metrics["server"]
     # applied commands and steps as without the observer, and none of its thousands of
-    # commands arrived (they would count as stale, or answer in the daemon's place); the one
-    # stale a start-up re-send answered twice may leave is timing, in the reference run too
+    # commands arrived (they would count as stale, or answer in the daemon's place); a few
+    # stale answers are the start-up re-sends (every 20 ms until the first answer) that reach
+    # the daemon after its first answer and get that answer again: timing, in the reference
+    # run too, and two orders of magnitude below what the observer sends
     for k in ("commands", "cycles", "steps", "malformed"):
         assert summary[k] == reference[k], k
-    assert summary["stale"] <= 1 and summary["late"] <= 1
+    assert summary["stale"] <= 3 and summary["late"] <= 3
     assert observer.sent > 100 * max(1, summary["stale"])
     sec = summary["security"]
     assert sec["denied"].get("Put eava/lwr/command", 0) > 0
