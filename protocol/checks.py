@@ -1,7 +1,8 @@
-"""Value checks shared by the wire codecs."""
+"""Value checks shared by the wire codecs and the front-ends (addresses)."""
 
 from __future__ import annotations
 
+import ipaddress
 import math
 import operator
 
@@ -26,3 +27,19 @@ def all_finite(a: np.ndarray) -> bool:
     np.isfinite on small arrays); an overflowing sum of finite terms falls through to the exact
     check."""
     return math.isfinite(sum(a.ravel().tolist())) or bool(np.isfinite(a).all())
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` is a loopback address (``localhost`` counts; other names do not)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def locator_host(endpoint: str) -> str:
+    """The host of a Zenoh locator: ``tcp/HOST:PORT``, ``tls/[V6]:PORT#opts`` -> HOST."""
+    address = endpoint.split("/", 1)[-1].split("#", 1)[0]
+    return address.rsplit(":", 1)[0].strip("[]")

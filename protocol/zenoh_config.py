@@ -29,6 +29,7 @@ from typing import Any
 
 import zenoh
 
+from protocol.checks import is_loopback, locator_host
 from protocol.errors import ConfigError
 
 PREFIX = "eava"  # protocol.keys.PREFIX (keys imports this module lazily)
@@ -105,14 +106,7 @@ def endpoints(config: Mapping[str, Any], section: str) -> list[str]:
 def off_machine(endpoint: str) -> bool:
     """Whether a locator (``tcp/HOST:PORT``, ``tls/HOST:PORT``) names a host other than this
     machine's loopback."""
-    import ipaddress
-
-    address = endpoint.split("/", 1)[-1].split("#", 1)[0]
-    host = address.rsplit(":", 1)[0].strip("[]")
-    try:
-        return not ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return host != "localhost"
+    return not is_loopback(locator_host(endpoint))
 
 
 def exposure(config: Mapping[str, Any]) -> list[str]:

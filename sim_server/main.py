@@ -17,7 +17,6 @@ with status 2 and a message naming the option.
 from __future__ import annotations
 
 import argparse
-import ipaddress
 import json
 import signal
 import socket
@@ -28,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from protocol import keys, zenoh_config
+from protocol.checks import is_loopback
 from protocol.errors import ConfigError
 from protocol.robot import DT
 from protocol.zenoh_log import ZenohLog
@@ -101,20 +101,14 @@ def _remote(text: str | None) -> tuple[str, int]:
         ip = socket.gethostbyname(host)
     except OSError as e:
         raise OptionError(f"--remote: cannot resolve {host!r} ({e})") from e
-    if not ipaddress.ip_address(ip).is_loopback:
+    if not is_loopback(ip):
         print(f"{PROG}: warning: --remote {text} is not a loopback address", file=sys.stderr)
     return ip, int(port_text)
 
 
 def _warn_if_remote_listen(listen: str) -> None:
     """Warn (stderr) when the zenoh listen endpoint is not a loopback address."""
-    address = listen.split("/", 1)[-1].split("#", 1)[0]
-    host = address.rsplit(":", 1)[0].strip("[]")
-    try:
-        remote = not ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        remote = host != "localhost"
-    if remote:
+    if zenoh_config.off_machine(listen):
         print(f"{PROG}: warning: --listen {listen} is not a loopback address: the robot "
               "link is reachable from other machines", file=sys.stderr, flush=True)
 

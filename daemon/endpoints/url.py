@@ -15,13 +15,13 @@ A non-loopback address (bound or connected) is logged as a warning.
 
 from __future__ import annotations
 
-import ipaddress
 import logging
 from dataclasses import dataclass, field
 from typing import Any
 from urllib.parse import parse_qsl
 
 from daemon.endpoints.base import Endpoint
+from protocol.checks import is_loopback
 from protocol.fri import FRI_DEFAULT_PORT
 
 log = logging.getLogger(__name__)
@@ -42,16 +42,6 @@ class EndpointUrl:
     port: int
     locator: str = ""
     options: dict[str, str] = field(default_factory=dict)
-
-
-def is_loopback(host: str) -> bool:
-    """Whether ``host`` is a loopback address (``localhost`` counts; other names do not)."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 def split_host_port(text: str, what: str, default_port: int | None = None,
