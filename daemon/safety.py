@@ -54,6 +54,7 @@ import numpy as np
 import numpy.typing as npt
 
 from daemon import jit, safety_kernel
+from daemon.control.per_dt import per_dt
 from daemon.errors import ConfigError, SafetyViolation
 from protocol.robot import DT, N_JOINTS, RobotLimits
 
@@ -231,7 +232,7 @@ class SafetyChain:
         v_max = self.speed_fraction * self.dq_max
         self._q_lo, self._q_hi, self._v_max = q_lo.tolist(), q_hi.tolist(), v_max.tolist()
         self._rate = self.rate.tolist()
-        self._set_span(self.dt)
+        self._span_cache: dict[float, tuple[list[float], list[float], tuple]] = {}
         self._zero7 = [0.0] * N_JOINTS
         # Where a non-finite state is replaced: mid-range, at rest (the envelope does nothing).
         self._q_rest = (0.5 * (self.q_min + self.q_max)).tolist()
@@ -244,8 +245,9 @@ class SafetyChain:
         self.last_flags = 0
         self.compiled = jit.ENABLED if compiled is None else bool(compiled)
         # the compiled law's state: its parameters, and tau_add (the rate limiter's reference)
-        self._kparams = np.array([q_lo, q_hi, v_max, self._damping, self.tau_max, self.rate,
+        self._kparams = np.array([q_lo, q_hi, v_max, self.damping, self.tau_max, self.rate,
                                   self._q_rest])
+        self._set_span(self.dt)  # the rate step and the damping for the configured span
         self._kprev = np.zeros(N_JOINTS)
         self._kzero = np.zeros(N_JOINTS)
         if self.compiled:
@@ -257,15 +259,20 @@ class SafetyChain:
         below ``DAMPING_STABILITY * inertia_min / dt`` (module docstring)."""
         return np.minimum(self.damping, DAMPING_STABILITY * self.inertia_min / dt)
 
+    def _span_constants(self, dt: float) -> tuple[list[float], list[float], tuple]:
+        """(rate step [Nm] per joint, damping per joint, the reference's per-joint envelope
+        parameters) for ticks spanning dt."""
+        damping = self.damping_at(dt).tolist()
+        return ([r * dt for r in self._rate], damping,
+                tuple(zip(self._q_lo, self._q_hi, self._v_max, damping, self.tau_max.tolist(),
+                          strict=True)))
+
     def _set_span(self, dt: float) -> None:
-        """The per-span constants: the rate limit's step [Nm] and the damping, for ticks of dt."""
+        """The per-span constants for ticks of dt (computed once per distinct dt, ``per_dt``)."""
         self._delta_dt = dt
-        self._delta = [r * dt for r in self._rate]  # [Nm] per tick of span _delta_dt
-        self._damping = self.damping_at(dt).tolist()
-        self._params = tuple(zip(self._q_lo, self._q_hi, self._v_max, self._damping,
-                                 self.tau_max.tolist(), strict=True))
-        if hasattr(self, "_kparams"):
-            self._kparams[3] = self._damping
+        self._delta, self._damping, self._params = per_dt(self._span_cache, dt,
+                                                          self._span_constants)
+        self._kparams[3] = self._damping
 
     @property
     def tau_prev(self) -> np.ndarray:
