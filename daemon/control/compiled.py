@@ -187,8 +187,8 @@ def fused_step(
     tau_applied: np.ndarray | None = None, dt: float | None = None,
 ) -> np.ndarray:
     """``AdaptiveController.step`` with K = k I on the compiled components: the filter's sample
-    (kernel, Pinocchio), ``kernels.front_bound``, the law's three Pinocchio calls,
-    ``kernels.back_bound``."""
+    (``CompiledFilteredRegressor.sample``: kernel, Pinocchio), ``kernels.front_bound``, the
+    law's three Pinocchio calls, ``kernels.back_bound``."""
     if dt is None:
         dt = self.cfg.dt
     filt: CompiledFilteredRegressor = self.filtered  # type: ignore[assignment]
@@ -203,18 +203,8 @@ def fused_step(
         adaptation.set_dt(dt)
     bound = self._bound
     front, back = bound if bound is not None else _bind(self)
-    reg, m, d = pin.computeJointTorqueRegressor, self._model, self._data
     sample = filt.has_prev
-    if sample:  # the filter's sample over the last span (CompiledFilteredRegressor.sample)
-        z = filt.zv
-        kn.filter_sample_states(q, dq, filt.q_prev, filt.dq_prev, filt.dt, filt.nodes,
-                                filt.two, filt.z)
-        if filt.two:
-            yk1, yk2 = reg(m, d, z[0], z[1], z[2]), reg(m, d, z[3], z[4], z[5])
-        else:
-            yk1 = yk2 = reg(m, d, filt.q_prev, filt.dq_prev, z[2])
-    else:
-        yk1 = yk2 = self._no_sample
+    yk1, yk2 = filt.sample(q, dq) if sample else (self._no_sample, self._no_sample)
     q_d, dq_d, ddq_d = self.trajectory(t)
     fresh = np.empty((9, 7))
     psi = front(yk1, yk2, sample, filt.two, filt.y,
@@ -222,6 +212,7 @@ def fused_step(
                 filt.one_minus_alpha, q, dq, q_d, dq_d, ddq_d, blending.sigma, blending.dt,
                 fresh)
     filt.has_prev = True
+    reg, m, d = pin.computeJointTorqueRegressor, self._model, self._data
     y1 = reg(m, d, q, self._v1, self._half_acc)
     y2 = reg(m, d, q, self._v2, _ZERO)
     ke = pin.computeKineticEnergyRegressor(m, d, q, fresh[1]) if active else self._no_ke
